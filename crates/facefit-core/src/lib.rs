@@ -1,0 +1,16 @@
+//! facefit-core: the pure core of facefit — meshes and their formats (ASE, OBJ, glTF),
+//! the head template with its landmark schemes and functional regions, and the fitting
+//! algorithms.
+//!
+//! Architecture invariant: nothing in this crate does I/O or awaits. Importers take
+//! bytes, exporters return bytes, and the shell (the `facefit` binary) owns files,
+//! JSON wire types and HTTP.
+
+pub mod ase;
+pub mod error;
+pub mod gltf;
+pub mod mesh;
+pub mod obj;
+
+pub use error::{ImportError, ImportErrorKind, ImportLimits, Location};
+pub use mesh::{Imported, Material, Mesh, MeshError, MeshStats, MorphTarget, Part, SourceObject};
