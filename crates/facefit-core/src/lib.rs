@@ -9,8 +9,11 @@
 pub mod ase;
 pub mod error;
 pub mod gltf;
+pub mod landmarks;
 pub mod mesh;
 pub mod obj;
+pub mod regions;
+pub mod template;
 
 pub use error::{ImportError, ImportErrorKind, ImportLimits, Location};
 pub use mesh::{Imported, Material, Mesh, MeshError, MeshStats, MorphTarget, Part, SourceObject};

@@ -1,0 +1,221 @@
+//! Command-line interface: argument parsing, file access and exit codes.
+//!
+//! Exit codes: 0 success, 1 internal failure, 2 bad usage or bad input (a file that does
+//! not parse, an unknown template or scheme).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand};
+use facefit_core::error::ImportLimits;
+use facefit_core::gltf::{GlbOptions, LandmarkSet, write_glb};
+use facefit_core::template::{self, Template, ict};
+use facefit_core::{ase, gltf, landmarks, obj};
+
+use crate::dto;
+
+#[derive(Parser)]
+#[command(
+    name = "facefit",
+    version,
+    about = "Photos of a person to a personalised, animatable 3D head (glTF)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Work with head templates.
+    #[command(subcommand)]
+    Template(TemplateCommand),
+    /// Print a JSON summary of a mesh file (.ase, .obj, .gltf, .glb).
+    Inspect { file: PathBuf },
+    /// Print a landmark scheme (facefit48 or ibug68) as JSON.
+    Landmarks { scheme: String },
+}
+
+#[derive(Subcommand)]
+enum TemplateCommand {
+    /// Write a template as GLB (neutral head with `_REGION` and landmark extras).
+    Export {
+        /// Template name (`default`).
+        name: String,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
+    /// Rebuild the packed default template from the ICT FaceKit sources.
+    BuildIct {
+        /// Folder with generic_neutral_mesh.obj, ICTFaceModelMaterial.mtl and vertex_indices.json.
+        #[arg(long)]
+        source: PathBuf,
+        /// Folder with shapes.json, expressions.f32 and identities.f32 (default: --source).
+        #[arg(long)]
+        shapes: Option<PathBuf>,
+        /// Where to write ict-head.fftemplate and ict-shapes.ffshapes.
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+/// An error caused by the user's input rather than by facefit.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct BadInput(String);
+
+pub fn run() -> ExitCode {
+    let cli = Cli::parse();
+    match execute(cli.command) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("facefit: {e:#}");
+            if e.downcast_ref::<BadInput>().is_some() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}
+
+fn execute(command: Command) -> anyhow::Result<()> {
+    match command {
+        Command::Template(TemplateCommand::Export { name, output }) => {
+            let template = load_template(&name)?;
+            let glb = template_glb(&template)?;
+            write(&output, &glb)
+        }
+        Command::Template(TemplateCommand::BuildIct {
+            source,
+            shapes,
+            out,
+        }) => build_ict(&source, shapes.as_deref().unwrap_or(&source), &out),
+        Command::Inspect { file } => {
+            let summary = inspect(&file)?;
+            println!("{}", serde_json::to_string_pretty(&summary)?);
+            Ok(())
+        }
+        Command::Landmarks { scheme } => {
+            let s = landmarks::scheme(&scheme).ok_or_else(|| {
+                BadInput(format!(
+                    "unknown landmark scheme {scheme:?}; known: {}",
+                    landmarks::SCHEMES.join(", ")
+                ))
+            })?;
+            let template = load_template(template::DEFAULT_TEMPLATE_NAME)?;
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&dto::Scheme::new(&s, &template))?
+            );
+            Ok(())
+        }
+    }
+}
+
+fn load_template(name: &str) -> anyhow::Result<Template> {
+    if name != template::DEFAULT_TEMPLATE_NAME {
+        bail!(BadInput(format!(
+            "unknown template {name:?}; known: {}",
+            template::DEFAULT_TEMPLATE_NAME
+        )));
+    }
+    template::default_template().context("decoding the built-in template")
+}
+
+/// The GLB of a neutral template: its mesh, `_REGION`, and the landmarks of every scheme.
+pub fn template_glb(template: &Template) -> anyhow::Result<Vec<u8>> {
+    let regions = template.region_ids();
+    let sets: Vec<LandmarkSet> = template
+        .schemes
+        .iter()
+        .map(|s| LandmarkSet {
+            scheme: s.scheme.name,
+            points: template
+                .landmark_positions(s.scheme.name)
+                .unwrap_or_default()
+                .into_iter()
+                .map(|(n, p)| (n, [p.x, p.y, p.z]))
+                .collect(),
+        })
+        .collect();
+    let options = GlbOptions {
+        regions: Some(&regions),
+        landmarks: &sets,
+        node_name: &template.name,
+        ..GlbOptions::default()
+    };
+    write_glb(&template.mesh, &options).context("writing the GLB")
+}
+
+fn inspect(path: &Path) -> anyhow::Result<dto::Inspect> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let limits = ImportLimits::default();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let bad = |e: facefit_core::ImportError| BadInput(format!("{}: {e}", path.display()));
+    let (format, imported) = if bytes.starts_with(b"glTF") || ext == "glb" || ext == "gltf" {
+        ("glTF", gltf::import_gltf(&bytes, &limits).map_err(bad)?)
+    } else if ext == "obj" {
+        ("OBJ", obj::import_obj(&bytes, &limits).map_err(bad)?)
+    } else if ext == "ase" || looks_like_ase(&bytes) {
+        ("ASE", ase::import_ase(&bytes, &limits).map_err(bad)?)
+    } else {
+        bail!(BadInput(format!(
+            "{}: unknown mesh format (expected .ase, .obj, .gltf or .glb)",
+            path.display()
+        )));
+    };
+    Ok(dto::Inspect::new(format, &imported))
+}
+
+fn looks_like_ase(bytes: &[u8]) -> bool {
+    let head: Vec<u8> = bytes
+        .iter()
+        .take(256)
+        .copied()
+        .filter(|b| *b != 0)
+        .collect();
+    head.windows(19).any(|w| w == b"*3DSMAX_ASCIIEXPORT")
+}
+
+fn build_ict(source: &Path, shapes: &Path, out: &Path) -> anyhow::Result<()> {
+    let read = |dir: &Path, name: &str| {
+        std::fs::read(dir.join(name))
+            .with_context(|| format!("reading {}", dir.join(name).display()))
+    };
+    let obj = read(source, "generic_neutral_mesh.obj")?;
+    let mtl = read(source, "ICTFaceModelMaterial.mtl")?;
+    let vertex_indices_json = read(source, "vertex_indices.json")?;
+    let template = ict::build_template(&ict::IctSource {
+        obj: &obj,
+        mtl: &mtl,
+        vertex_indices_json: &vertex_indices_json,
+    })?;
+    let packed = template::pack::encode_template(&template);
+    let shapes = ict::build_shapes(
+        &read(shapes, "shapes.json")?,
+        &read(shapes, "expressions.f32")?,
+        &read(shapes, "identities.f32")?,
+    )?;
+    std::fs::create_dir_all(out)?;
+    write(&out.join("ict-head.fftemplate"), &packed)?;
+    write(&out.join("ict-shapes.ffshapes"), &shapes)?;
+    eprintln!(
+        "template: {} positions, {} vertices, {} triangles, {} bytes; shapes: {} bytes",
+        template.mesh.positions.len(),
+        template.mesh.vertex_count(),
+        template.mesh.triangles.len(),
+        packed.len(),
+        shapes.len()
+    );
+    Ok(())
+}
+
+fn write(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
+}
