@@ -94,8 +94,7 @@ fn execute(command: Command) -> anyhow::Result<()> {
         }) => build_ict(&source, shapes.as_deref().unwrap_or(&source), &out),
         Command::Inspect { file } => {
             let summary = inspect(&file)?;
-            println!("{}", serde_json::to_string_pretty(&summary)?);
-            Ok(())
+            print_json(&summary)
         }
         Command::Landmarks { scheme } => {
             let s = landmarks::scheme(&scheme).ok_or_else(|| {
@@ -150,7 +149,8 @@ pub fn template_glb(template: &Template) -> anyhow::Result<Vec<u8>> {
 }
 
 fn inspect(path: &Path) -> anyhow::Result<dto::Inspect> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let bytes =
+        std::fs::read(path).map_err(|e| BadInput(format!("reading {}: {e}", path.display())))?;
     let limits = ImportLimits::default();
     let ext = path
         .extension()
@@ -214,6 +214,21 @@ fn build_ict(source: &Path, shapes: &Path, out: &Path) -> anyhow::Result<()> {
         shapes.len()
     );
     Ok(())
+}
+
+/// Prints pretty JSON on stdout; a reader that closed the pipe early (`| head`) is not
+/// an error.
+fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    let result = serde_json::to_writer_pretty(&mut out, value)
+        .map_err(std::io::Error::from)
+        .and_then(|()| writeln!(out))
+        .and_then(|()| out.flush());
+    match result {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(e.into()),
+        _ => Ok(()),
+    }
 }
 
 fn write(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {

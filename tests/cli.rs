@@ -1,0 +1,231 @@
+//! Black-box tests of the `facefit` binary: the template GLB (validated by the Khronos
+//! glTF-Validator), `inspect` on real ASE/OBJ/GLB files, and `landmarks`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn facefit(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_facefit"))
+        .args(args)
+        .output()
+        .expect("facefit runs")
+}
+
+fn json(out: &Output) -> Value {
+    assert!(
+        out.status.success(),
+        "stderr: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("stdout is JSON")
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn data(rel: &str) -> String {
+    root().join("tests/data").join(rel).display().to_string()
+}
+
+/// Where GLB artefacts go so CI (and a person) can validate and look at them.
+fn artifacts() -> PathBuf {
+    let dir = std::env::var_os("CARGO_TARGET_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root().join("target"))
+        .join("glb-artifacts");
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Runs the Khronos glTF-Validator (tools/validate-gltf) on `file`; requires it in CI.
+fn validate(file: &Path) {
+    let tool = root().join("tools/validate-gltf");
+    if !tool.join("node_modules/gltf-validator").exists() {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI must run the validator: npm ci --prefix tools/validate-gltf"
+        );
+        eprintln!("skipping glTF-Validator: run `npm ci --prefix tools/validate-gltf`");
+        return;
+    }
+    let out = Command::new("node")
+        .arg(tool.join("validate.mjs"))
+        .arg(file)
+        .output()
+        .expect("node runs");
+    let report = String::from_utf8_lossy(&out.stdout);
+    eprintln!("{report}");
+    assert!(out.status.success(), "glTF-Validator: {report}");
+    assert!(report.contains("errors=0 warnings=0"), "{report}");
+}
+
+#[test]
+fn template_export_writes_a_valid_glb_with_regions_and_landmarks() {
+    let path = artifacts().join("template-default.glb");
+    let out = facefit(&[
+        "template",
+        "export",
+        "default",
+        "-o",
+        path.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let bytes = std::fs::read(&path).unwrap();
+    let glb = gltf::Gltf::from_slice(&bytes).expect("gltf crate reads it back");
+    let doc = &glb.document;
+    assert!(
+        doc.as_json()
+            .asset
+            .generator
+            .as_deref()
+            .is_some_and(|g| g.starts_with("facefit"))
+    );
+    let mesh = doc.meshes().next().unwrap();
+    let template = facefit_core::template::default_template().unwrap();
+    for prim in mesh.primitives() {
+        let semantics: Vec<String> = prim.attributes().map(|(s, _)| s.to_string()).collect();
+        for s in ["POSITION", "NORMAL", "TEXCOORD_0", "_REGION"] {
+            assert!(
+                semantics.iter().any(|x| x == s),
+                "{s} missing: {semantics:?}"
+            );
+        }
+        let count = prim.get(&gltf::Semantic::Positions).unwrap().count();
+        // The template's render-vertex order is the GLB's vertex order.
+        assert_eq!(count, template.mesh.vertex_count());
+    }
+    assert_eq!(mesh.primitives().count(), template.mesh.parts.len());
+    let extras: Value =
+        serde_json::from_str(glb.document.as_json().asset.extras.as_ref().unwrap().get()).unwrap();
+    let lm = &extras["facefit"]["landmarks"];
+    assert_eq!(lm["facefit48"].as_object().unwrap().len(), 48);
+    assert_eq!(lm["ibug68"].as_object().unwrap().len(), 68);
+    let tip = lm["facefit48"]["pronasale"].as_array().unwrap();
+    assert!(
+        tip[2].as_f64().unwrap() > 0.1,
+        "metres, +Z forward: {tip:?}"
+    );
+    validate(&path);
+
+    // And the importer reads facefit's own GLB back with the same counts.
+    let inspect = json(&facefit(&["inspect", path.to_str().unwrap()]));
+    let objects = inspect["objects"].as_array().unwrap();
+    let triangles: u64 = objects
+        .iter()
+        .map(|o| o["triangles"].as_u64().unwrap())
+        .sum();
+    assert_eq!(triangles as usize, template.mesh.triangles.len());
+}
+
+#[test]
+fn inspect_counts_match_the_real_ase_files() {
+    let rifle = json(&facefit(&[
+        "inspect",
+        &data("ase/07_assimp_nonbsd_Rifle_AC3D.ase"),
+    ]));
+    assert_eq!(rifle["format"], "ASE");
+    let o = &rifle["objects"][0];
+    assert_eq!(
+        (
+            o["vertices"].as_u64(),
+            o["triangles"].as_u64(),
+            o["uvs"].as_u64()
+        ),
+        (Some(236), Some(366), Some(1098))
+    );
+    let cubes = json(&facefit(&[
+        "inspect",
+        &data("ase/01_assimp_ThreeCubesGreen.ASE"),
+    ]));
+    assert_eq!(cubes["objects"].as_array().unwrap().len(), 3);
+    let utf16 = json(&facefit(&[
+        "inspect",
+        &data("ase/02_assimp_ThreeCubesGreen_UTF16LE.ASE"),
+    ]));
+    assert_eq!(utf16["objects"], cubes["objects"]);
+    for entry in std::fs::read_dir(root().join("tests/data/ase")).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().to_string();
+        if !name.to_ascii_lowercase().ends_with(".ase") || name.starts_with("06_") {
+            continue;
+        }
+        let v = json(&facefit(&["inspect", path.to_str().unwrap()]));
+        assert!(!v["objects"].as_array().unwrap().is_empty(), "{name}");
+    }
+}
+
+#[test]
+fn inspect_rejects_the_invalid_ase_with_its_line() {
+    let out = facefit(&["inspect", &data("ase/06_assimp_invalid_InvalidUVIndex.ase")]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("line"), "{err}");
+    assert!(out.stdout.is_empty());
+}
+
+#[test]
+fn inspect_reads_obj() {
+    let v = json(&facefit(&[
+        "inspect",
+        &data("obj/makehuman_head_neck_cc0.obj"),
+    ]));
+    assert_eq!(v["format"], "OBJ");
+    let vertices: u64 = v["objects"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|o| o["vertices"].as_u64().unwrap())
+        .sum();
+    assert!(vertices >= 4558, "{v}");
+}
+
+#[test]
+fn inspect_of_garbage_or_missing_files_fails_cleanly() {
+    let dir = tempfile::tempdir().unwrap();
+    let junk = dir.path().join("junk.bin");
+    std::fs::write(&junk, b"\x00\x01not a mesh").unwrap();
+    let out = facefit(&["inspect", junk.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let glb = dir.path().join("broken.glb");
+    std::fs::write(&glb, b"glTF\x02\x00\x00\x00\xff\xff\xff\xff").unwrap();
+    let out = facefit(&["inspect", glb.to_str().unwrap()]);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = facefit(&["inspect", dir.path().join("missing.obj").to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("missing.obj"));
+}
+
+#[test]
+fn landmarks_prints_schemes_with_regions_views_and_positions() {
+    let v = json(&facefit(&["landmarks", "facefit48"]));
+    let lm = v["landmarks"].as_array().unwrap();
+    assert_eq!(lm.len(), 48);
+    let tragus = lm.iter().find(|l| l["name"] == "tragus_l").unwrap();
+    assert_eq!(tragus["region"], "left_cheek");
+    assert_eq!(tragus["region_id"], 4);
+    assert_eq!(tragus["mirror"], "tragus_r");
+    assert!(
+        tragus["views"]
+            .as_array()
+            .unwrap()
+            .contains(&Value::from("left_profile"))
+    );
+    assert!(tragus["template_position"][0].as_f64().unwrap() > 0.05);
+    let ibug = json(&facefit(&["landmarks", "ibug68"]));
+    assert_eq!(ibug["landmarks"][0]["name"], "0");
+    assert_eq!(ibug["landmarks"][0]["silhouette"], true);
+    let out = facefit(&["landmarks", "nope"]);
+    assert_eq!(out.status.code(), Some(2));
+}
