@@ -3,7 +3,9 @@
 //!
 //! Run: `cargo bench --bench core` (criterion; reports under target/criterion/).
 
-use criterion::{Criterion, black_box, criterion_group, criterion_main};
+use std::hint::black_box;
+
+use criterion::{Criterion, criterion_group, criterion_main};
 use facefit_core::error::ImportLimits;
 use facefit_core::gltf::{GlbOptions, write_glb};
 use facefit_core::template;

@@ -117,7 +117,9 @@ pub enum MeshError {
     },
     #[error("{what} {index} is not finite")]
     NonFinite { what: &'static str, index: usize },
-    #[error("parts must cover triangles 0..{triangles} in order; part {part} ({name}) covers {range:?}")]
+    #[error(
+        "parts must cover triangles 0..{triangles} in order; part {part} ({name}) covers {range:?}"
+    )]
     BadParts {
         part: usize,
         name: String,
@@ -170,7 +172,10 @@ impl Mesh {
         }
         if let Some(normals) = &self.normals {
             check_len("normals", normals.len(), nv)?;
-            if let Some(i) = normals.iter().position(|n| !n.iter().all(|c| c.is_finite())) {
+            if let Some(i) = normals
+                .iter()
+                .position(|n| !n.iter().all(|c| c.is_finite()))
+            {
                 return Err(MeshError::NonFinite {
                     what: "normal",
                     index: i,
@@ -353,9 +358,11 @@ impl Mesh {
     /// Axis-aligned bounds of the positions, or `None` for an empty mesh.
     pub fn bounds(&self) -> Option<(Point3<f64>, Point3<f64>)> {
         let first = *self.positions.first()?;
-        Some(self.positions.iter().fold((first, first), |(lo, hi), p| {
-            (lo.inf(p), hi.sup(p))
-        }))
+        Some(
+            self.positions
+                .iter()
+                .fold((first, first), |(lo, hi), p| (lo.inf(p), hi.sup(p))),
+        )
     }
 
     /// The part whose range holds triangle `t`.
@@ -514,5 +521,82 @@ mod tests {
         assert_eq!(m.validate().unwrap().degenerate_triangles, 1);
         m.recompute_normals(); // must not produce NaN
         assert!(m.validate().is_ok());
+    }
+
+    mod properties {
+        use super::*;
+        use nalgebra::{Rotation3, Vector3};
+        use proptest::prelude::*;
+
+        /// A random triangle soup over a few shared positions, with random groups.
+        fn soup() -> impl Strategy<Value = Mesh> {
+            (3usize..12)
+                .prop_flat_map(|n| {
+                    (
+                        proptest::collection::vec((-1.0f64..1.0, -1.0f64..1.0, -1.0f64..1.0), n),
+                        proptest::collection::vec(
+                            (0..n as u32, 0..n as u32, 0..n as u32, 0u32..4),
+                            1..20,
+                        ),
+                    )
+                })
+                .prop_map(|(points, tris)| {
+                    let mut m = Mesh {
+                        positions: points
+                            .into_iter()
+                            .map(|(x, y, z)| Point3::new(x, y, z))
+                            .collect(),
+                        ..Mesh::default()
+                    };
+                    m.vertex_position = (0..m.positions.len() as u32).collect();
+                    for (a, b, c, g) in tris {
+                        m.triangles.push([a, b, c]);
+                        m.smoothing_groups.push(g);
+                    }
+                    m.parts.push(Part {
+                        name: "soup".into(),
+                        material: None,
+                        triangles: 0..m.triangles.len(),
+                    });
+                    m
+                })
+        }
+
+        proptest! {
+            #[test]
+            fn normals_are_finite_unit_vectors(mut m in soup()) {
+                m.validate().unwrap();
+                m.recompute_normals();
+                for n in m.normals.as_ref().unwrap() {
+                    prop_assert!(n.iter().all(|c| c.is_finite()));
+                    prop_assert!((n.norm() - 1.0).abs() < 1e-5);
+                }
+            }
+
+            #[test]
+            fn cube_normals_rotate_with_the_mesh(smooth in any::<bool>(), axis in (-1.0f64..1.0, -1.0f64..1.0, 0.1f64..1.0), angle in -3.0f64..3.0) {
+                let r = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(Vector3::new(axis.0, axis.1, axis.2)), angle);
+                let mut m = cube(smooth);
+                let mut rotated = m.clone();
+                for p in &mut rotated.positions {
+                    *p = r * *p;
+                }
+                m.recompute_normals();
+                rotated.recompute_normals();
+                for (a, b) in m.normals.unwrap().iter().zip(rotated.normals.unwrap().iter()) {
+                    prop_assert!((r * a.cast::<f64>() - b.cast::<f64>()).norm() < 1e-5);
+                }
+            }
+
+            #[test]
+            fn validation_accepts_exactly_in_range_indices(m in soup(), extra in 0u32..5) {
+                let mut bad = m.clone();
+                let n = bad.vertex_count() as u32;
+                bad.triangles[0][0] = n + extra;
+                prop_assert!(m.validate().is_ok());
+                let is_index_error = matches!(bad.validate(), Err(MeshError::IndexOutOfRange { .. }));
+                prop_assert!(is_index_error);
+            }
+        }
     }
 }
