@@ -305,3 +305,28 @@ fn corrupt_template_bytes_are_errors_not_panics() {
     b[posn + 8..posn + 12].copy_from_slice(&u32::MAX.to_le_bytes());
     assert!(pack::decode_template(&b).is_err());
 }
+
+/// ICT FaceKit's README lists the Multi-PIE 68 landmark vertex ids; the binding built
+/// from `vertex_indices.json` must be exactly that list.
+#[test]
+fn ibug68_binding_is_icts_published_vertex_list() {
+    const ICT_README_IDS: [u32; 68] = [
+        1225, 1888, 1052, 367, 1719, 1722, 2199, 1447, 966, 3661, 4390, 3927, 3924, 2608, 3272,
+        4088, 3443, 268, 493, 1914, 2044, 1401, 3615, 4240, 4114, 2734, 2509, 978, 4527, 4942,
+        4857, 1140, 2075, 1147, 4269, 3360, 1507, 1542, 1537, 1528, 1518, 1511, 3742, 3751, 3756,
+        3721, 3725, 3732, 5708, 5695, 2081, 0, 4275, 6200, 6213, 6346, 6461, 5518, 5957, 5841,
+        5702, 5711, 5533, 6216, 6207, 6470, 5517, 5966,
+    ];
+    let t = load();
+    let bound: Vec<u32> = t
+        .scheme("ibug68")
+        .unwrap()
+        .bindings
+        .iter()
+        .map(|b| match b.point {
+            SurfacePoint::Vertex(p) => p,
+            other => panic!("{other:?}"),
+        })
+        .collect();
+    assert_eq!(bound, ICT_README_IDS);
+}
