@@ -287,7 +287,11 @@ impl Mesh {
     /// count). Degenerate triangles contribute nothing; a vertex with no usable
     /// triangle gets +Y so the result is always a unit vector.
     ///
-    /// O(triangles + Σ valence²) time via a position → incident-triangle table.
+    /// Linear in the mesh size for real meshes: at each position the incident triangles
+    /// are first summed per distinct smoothing value, and each distinct vertex mask is
+    /// resolved once against those sums, so the cost per position is
+    /// (distinct masks) × (distinct groups) — at most 32 × 32 for single-bit groups —
+    /// rather than vertices × triangles.
     pub fn recompute_normals(&mut self) {
         let np = self.positions.len();
         let nv = self.vertex_count();
@@ -295,64 +299,67 @@ impl Mesh {
             .map(|t| self.face_normal(t))
             .collect();
 
-        // Smoothing mask of each render vertex: the union of its triangles' groups.
+        // Smoothing mask of each render vertex: the union of its triangles' groups; and
+        // the faceted (group 0) triangles' own contribution to their corners.
         let mut vertex_mask = vec![0u32; nv];
+        let mut own = vec![Vector3::<f64>::zeros(); nv];
         for (t, tri) in self.triangles.iter().enumerate() {
+            let group = self.smoothing_groups[t];
             for &v in tri {
-                vertex_mask[v as usize] |= self.smoothing_groups[t];
+                vertex_mask[v as usize] |= group;
+                if group == 0 {
+                    own[v as usize] += face[t];
+                }
             }
         }
-        // Position → incident triangles, compressed rows.
-        let mut start = vec![0usize; np + 1];
-        for tri in &self.triangles {
-            for &v in tri {
-                start[self.vertex_position[v as usize] as usize + 1] += 1;
-            }
-        }
-        for p in 0..np {
-            start[p + 1] += start[p];
-        }
-        let mut fill = start.clone();
-        let mut incident = vec![0u32; start[np]];
+        // Per position: the sum of incident triangle normals per distinct group value,
+        // each triangle counted once however many of its corners sit on the position.
+        let mut sums: Vec<Vec<(u32, Vector3<f64>)>> = vec![Vec::new(); np];
         for (t, tri) in self.triangles.iter().enumerate() {
-            for &v in tri {
-                let p = self.vertex_position[v as usize] as usize;
-                incident[fill[p]] = t as u32;
-                fill[p] += 1;
+            let group = self.smoothing_groups[t];
+            if group == 0 {
+                continue;
             }
-        }
-
-        let mut normals = vec![Vector3::<f64>::zeros(); nv];
-        for (v, n) in normals.iter_mut().enumerate() {
-            let p = self.vertex_position[v] as usize;
-            let mask = vertex_mask[v];
-            let mut prev = u32::MAX;
-            for &t in &incident[start[p]..start[p + 1]] {
-                // A triangle appears once per corner on this position; count it once.
-                if t == prev {
+            let [a, b, c] = tri.map(|v| self.vertex_position[v as usize]);
+            for (k, p) in [a, b, c].into_iter().enumerate() {
+                if (k == 1 && p == a) || (k == 2 && (p == a || p == b)) {
                     continue;
                 }
-                prev = t;
-                let tri = self.triangles[t as usize];
-                let uses_v = tri.contains(&(v as u32));
-                if uses_v || self.smoothing_groups[t as usize] & mask != 0 {
-                    *n += face[t as usize];
+                let list = &mut sums[p as usize];
+                match list.iter_mut().find(|(g, _)| *g == group) {
+                    Some((_, s)) => *s += face[t],
+                    None => list.push((group, face[t])),
                 }
             }
         }
-        self.normals = Some(
-            normals
-                .into_iter()
-                .map(|n| {
-                    let len = n.norm();
-                    if len > 0.0 && len.is_finite() {
-                        (n / len).cast::<f32>()
-                    } else {
-                        Vector3::y()
+        // Resolve each render vertex, caching the smoothed sum per (position, mask).
+        let mut cache: Vec<Vec<(u32, Vector3<f64>)>> = vec![Vec::new(); np];
+        let normals = (0..nv)
+            .map(|v| {
+                let p = self.vertex_position[v] as usize;
+                let mask = vertex_mask[v];
+                let smoothed = match cache[p].iter().find(|(m, _)| *m == mask) {
+                    Some((_, s)) => *s,
+                    None => {
+                        let s = sums[p]
+                            .iter()
+                            .filter(|(g, _)| g & mask != 0)
+                            .map(|(_, s)| s)
+                            .sum::<Vector3<f64>>();
+                        cache[p].push((mask, s));
+                        s
                     }
-                })
-                .collect(),
-        );
+                };
+                let n = smoothed + own[v];
+                let len = n.norm();
+                if len > 0.0 && len.is_finite() {
+                    (n / len).cast::<f32>()
+                } else {
+                    Vector3::y()
+                }
+            })
+            .collect();
+        self.normals = Some(normals);
     }
 
     /// Axis-aligned bounds of the positions, or `None` for an empty mesh.
@@ -521,6 +528,39 @@ mod tests {
         assert_eq!(m.validate().unwrap().degenerate_triangles, 1);
         m.recompute_normals(); // must not produce NaN
         assert!(m.validate().is_ok());
+    }
+
+    /// A hub shared by many faceted triangles (the shape of a hostile ASE file that made
+    /// the old per-vertex scan quadratic): each corner on the hub gets its own face's
+    /// normal.
+    #[test]
+    fn faceted_fan_corners_keep_their_own_face_normals() {
+        let n = 20_000;
+        let mut m = Mesh::default();
+        m.positions.push(Point3::origin());
+        for i in 0..=n {
+            let a = i as f64 * 0.001;
+            m.positions
+                .push(Point3::new(a.cos(), a.sin(), (i % 3) as f64 * 0.1));
+        }
+        for i in 0..n as u32 {
+            let base = m.vertex_position.len() as u32;
+            m.vertex_position.extend([0, i + 1, i + 2]);
+            m.triangles.push([base, base + 1, base + 2]);
+            m.smoothing_groups.push(0);
+        }
+        m.parts.push(Part {
+            name: "fan".into(),
+            material: None,
+            triangles: 0..n,
+        });
+        m.recompute_normals();
+        let normals = m.normals.as_ref().unwrap();
+        for t in (0..n).step_by(997) {
+            let expected = m.face_normal(t).normalize();
+            let hub = m.triangles[t][0] as usize;
+            assert!((normals[hub].cast::<f64>() - expected).norm() < 1e-5);
+        }
     }
 
     mod properties {
