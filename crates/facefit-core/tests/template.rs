@@ -330,3 +330,28 @@ fn ibug68_binding_is_icts_published_vertex_list() {
         .collect();
     assert_eq!(bound, ICT_README_IDS);
 }
+
+/// The template's GLB reads back through facefit's own importer with the same render
+/// vertices, in the same order, and the same triangles.
+#[test]
+fn template_glb_round_trips_through_the_importer() {
+    use facefit_core::gltf::{GlbOptions, import_gltf, write_glb};
+    let t = load();
+    let regions = t.region_ids();
+    let options = GlbOptions {
+        regions: Some(&regions),
+        ..GlbOptions::default()
+    };
+    let glb = write_glb(&t.mesh, &options).unwrap();
+    let back = import_gltf(&glb, &facefit_core::ImportLimits::default())
+        .unwrap()
+        .mesh;
+    assert_eq!(back.vertex_count(), t.mesh.vertex_count());
+    assert_eq!(back.triangles, t.mesh.triangles);
+    for v in 0..t.mesh.vertex_count() as u32 {
+        let (a, b) = (t.mesh.vertex(v), back.vertex(v));
+        assert!((a - b).norm() < 1e-7, "vertex {v}: {a:?} vs {b:?}");
+    }
+    assert_eq!(back.uvs, t.mesh.uvs);
+    assert_eq!(back.parts.len(), t.mesh.parts.len());
+}
