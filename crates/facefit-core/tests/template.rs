@@ -353,5 +353,6 @@ fn template_glb_round_trips_through_the_importer() {
         assert!((a - b).norm() < 1e-7, "vertex {v}: {a:?} vs {b:?}");
     }
     assert_eq!(back.uvs, t.mesh.uvs);
-    assert_eq!(back.parts.len(), t.mesh.parts.len());
+    let names = |m: &facefit_core::Mesh| m.parts.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&back), names(&t.mesh));
 }

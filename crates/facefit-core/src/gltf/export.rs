@@ -218,7 +218,8 @@ pub fn write_glb(mesh: &Mesh, options: &GlbOptions) -> Result<Vec<u8>, ExportErr
         primitives.push(Primitive {
             attributes: attributes.clone(),
             extensions: None,
-            extras: None,
+            // glTF primitives have no name; the part's name travels in extras.
+            extras: Some(raw(&json!({ "name": part.name }))),
             indices: Some(indices),
             material: Some(material),
             mode: Checked::Valid(Mode::Triangles),

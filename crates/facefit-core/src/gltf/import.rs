@@ -16,7 +16,8 @@
 //!   position's first render vertex (a warning counts split copies that disagree).
 //! - Morph targets (POSITION deltas only) are named from `mesh.extras.targetNames`, else
 //!   `target{k}`; targets of the same name in several meshes are one target.
-//! - Parts are named `{mesh name}.{primitive index}` (`mesh{m}` for an unnamed mesh).
+//! - Parts take the `name` in their primitive's extras (as facefit writes), else
+//!   `{mesh name}.{primitive index}` (`mesh{m}` for an unnamed mesh).
 //!
 //! Errors name a JSON path (`accessors[3].count`), a byte offset (the GLB container, JSON
 //! nesting deeper than [`ImportLimits::max_depth`]) or, for malformed JSON, its line (in
@@ -1081,10 +1082,18 @@ impl<'l> Builder<'l> {
             Some(index) => Some(self.material(document.root, index.value(), &path)?),
             None => None,
         };
-        let name = format!(
-            "{}.{p}",
-            mesh.name.clone().unwrap_or_else(|| format!("mesh{m}"))
-        );
+        // facefit writes each part's name as `extras.name` of its primitive.
+        let extras_name = primitive
+            .extras
+            .as_ref()
+            .and_then(|raw| serde_json::from_str::<serde_json::Value>(raw.get()).ok())
+            .and_then(|v| v.get("name")?.as_str().map(str::to_string));
+        let name = extras_name.unwrap_or_else(|| {
+            format!(
+                "{}.{p}",
+                mesh.name.clone().unwrap_or_else(|| format!("mesh{m}"))
+            )
+        });
         self.objects.push(SourceObject {
             name: name.clone(),
             vertices: vertex_count as usize,
