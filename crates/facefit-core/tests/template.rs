@@ -347,6 +347,9 @@ fn template_glb_round_trips_through_the_importer() {
         .unwrap()
         .mesh;
     assert_eq!(back.vertex_count(), t.mesh.vertex_count());
+    // The template's positions are all distinct, so welding split vertices on import
+    // recovers exactly as many positions.
+    assert_eq!(back.positions.len(), t.mesh.positions.len());
     assert_eq!(back.triangles, t.mesh.triangles);
     for v in 0..t.mesh.vertex_count() as u32 {
         let (a, b) = (t.mesh.vertex(v), back.vertex(v));
