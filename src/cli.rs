@@ -104,11 +104,7 @@ fn execute(command: Command) -> anyhow::Result<()> {
                 ))
             })?;
             let template = load_template(template::DEFAULT_TEMPLATE_NAME)?;
-            println!(
-                "{}",
-                serde_json::to_string_pretty(&dto::Scheme::new(&s, &template))?
-            );
-            Ok(())
+            print_json(&dto::Scheme::new(&s, &template))
         }
     }
 }

@@ -13,9 +13,8 @@
 //! 4. **assembly** into one [`Mesh`] in facefit's frame.
 //!
 //! Grammar, semantics and the pitfalls handled here are in `docs/SPEC.md` §1.
-//! Known limit: normals are recomputed by [`Mesh::recompute_normals`], whose cost grows
-//! with the square of a position's valence, so a hostile fan of faces around one
-//! vertex is slow: about a second for 30 000 faces, growing quadratically.
+//! Normals are recomputed by [`Mesh::recompute_normals`] (O(n log n) on any input; see
+//! there for how hostile overlapping smoothing groups are bounded).
 //!
 //! Frames and units: the file's vertices are already in 3ds Max world space (Z-up,
 //! right-handed, the scene's units); they are rotated to Y-up by
@@ -1694,7 +1693,6 @@ fn assemble(file: ParsedFile, mut warnings: Warnings) -> Result<AseScene, Import
         ));
     }
     mesh.uvs = with_uvs.then_some(uvs);
-    mesh.recompute_normals();
     mesh.validate().map_err(|e| {
         ImportError::new(
             FORMAT,
@@ -1702,6 +1700,13 @@ fn assemble(file: ParsedFile, mut warnings: Warnings) -> Result<AseScene, Import
             ImportErrorKind::Syntax(format!("invalid mesh: {e}")),
         )
     })?;
+    let approximated = mesh.recompute_normals();
+    if approximated > 0 {
+        warnings.0.push(format!(
+            "{approximated} vertices have so many overlapping smoothing groups that they \
+             were smoothed with their lowest group only"
+        ));
+    }
     Ok(AseScene {
         imported: Imported {
             mesh,

@@ -285,14 +285,17 @@ impl Mesh {
     /// sum of the normals of the triangles around the vertex's *position* that share a
     /// smoothing group with it (the triangles that use the render vertex itself always
     /// count). Degenerate triangles contribute nothing; a vertex with no usable
-    /// triangle gets +Y so the result is always a unit vector.
+    /// triangle gets +Y so the result is always a unit vector. The mesh must be valid
+    /// ([`Mesh::validate`]).
     ///
-    /// Linear in the mesh size for real meshes: at each position the incident triangles
-    /// are first summed per distinct smoothing value, and each distinct vertex mask is
-    /// resolved once against those sums, so the cost per position is
-    /// (distinct masks) × (distinct groups) — at most 32 × 32 for single-bit groups —
-    /// rather than vertices × triangles.
-    pub fn recompute_normals(&mut self) {
+    /// Cost: at each position the incident triangles are summed per distinct group value
+    /// (a sort), and each distinct vertex mask is resolved once against those sums. A
+    /// single-bit mask — what real files use — is always resolved exactly. Multi-bit
+    /// masks get a work allowance per position of 64 × its distinct groups + 4096 steps;
+    /// past it (only hostile input gets there) a vertex is smoothed with the group of its
+    /// lowest mask bit alone. Total time is thus O(n log n) for any input. Returns the
+    /// number of vertices smoothed that way (0 for every real mesh seen so far).
+    pub fn recompute_normals(&mut self) -> usize {
         let np = self.positions.len();
         let nv = self.vertex_count();
         let face: Vec<Vector3<f64>> = (0..self.triangles.len())
@@ -312,44 +315,68 @@ impl Mesh {
                 }
             }
         }
-        // Per position: the sum of incident triangle normals per distinct group value,
-        // each triangle counted once however many of its corners sit on the position.
-        let mut sums: Vec<Vec<(u32, Vector3<f64>)>> = vec![Vec::new(); np];
+
+        // (position, group, triangle) for every smoothed triangle on every distinct
+        // position it touches, sorted, then summed per (position, group).
+        let mut incidence: Vec<(u32, u32, u32)> = Vec::with_capacity(self.triangles.len() * 3);
         for (t, tri) in self.triangles.iter().enumerate() {
             let group = self.smoothing_groups[t];
             if group == 0 {
                 continue;
             }
             let [a, b, c] = tri.map(|v| self.vertex_position[v as usize]);
-            for (k, p) in [a, b, c].into_iter().enumerate() {
-                if (k == 1 && p == a) || (k == 2 && (p == a || p == b)) {
-                    continue;
-                }
-                let list = &mut sums[p as usize];
-                match list.iter_mut().find(|(g, _)| *g == group) {
-                    Some((_, s)) => *s += face[t],
-                    None => list.push((group, face[t])),
+            incidence.push((a, group, t as u32));
+            if b != a {
+                incidence.push((b, group, t as u32));
+            }
+            if c != a && c != b {
+                incidence.push((c, group, t as u32));
+            }
+        }
+        incidence.sort_unstable();
+        let mut start = vec![0usize; np + 1];
+        let mut sums: Vec<(u32, Vector3<f64>)> = Vec::new();
+        let mut previous = (u32::MAX, 0);
+        for &(p, group, t) in &incidence {
+            match sums.last_mut() {
+                Some(last) if previous == (p, group) => last.1 += face[t as usize],
+                _ => {
+                    sums.push((group, face[t as usize]));
+                    start[p as usize + 1] = sums.len();
+                    previous = (p, group);
                 }
             }
         }
-        // Resolve each render vertex, caching the smoothed sum per (position, mask).
-        let mut cache: Vec<Vec<(u32, Vector3<f64>)>> = vec![Vec::new(); np];
+        // Positions without smoothed triangles inherit the running end.
+        for p in 0..np {
+            start[p + 1] = start[p + 1].max(start[p]);
+        }
+
+        // Resolve each render vertex, caching per (position, mask).
+        let mut cache: std::collections::HashMap<(u32, u32), Vector3<f64>> = Default::default();
+        let mut spent = vec![0usize; np];
+        let mut approximated = 0;
         let normals = (0..nv)
             .map(|v| {
-                let p = self.vertex_position[v] as usize;
-                let mask = vertex_mask[v];
-                let smoothed = match cache[p].iter().find(|(m, _)| *m == mask) {
-                    Some((_, s)) => *s,
-                    None => {
-                        let s = sums[p]
-                            .iter()
-                            .filter(|(g, _)| g & mask != 0)
-                            .map(|(_, s)| s)
-                            .sum::<Vector3<f64>>();
-                        cache[p].push((mask, s));
-                        s
-                    }
-                };
+                let p = self.vertex_position[v];
+                let groups = &sums[start[p as usize]..start[p as usize + 1]];
+                let mut mask = vertex_mask[v];
+                let allowance = 64 * groups.len() + 4096;
+                if mask.count_ones() > 1
+                    && !cache.contains_key(&(p, mask))
+                    && spent[p as usize] + groups.len() > allowance
+                {
+                    mask &= mask.wrapping_neg(); // the lowest bit alone
+                    approximated += 1;
+                }
+                let smoothed = *cache.entry((p, mask)).or_insert_with(|| {
+                    spent[p as usize] += groups.len();
+                    groups
+                        .iter()
+                        .filter(|(g, _)| g & mask != 0)
+                        .map(|(_, s)| s)
+                        .sum::<Vector3<f64>>()
+                });
                 let n = smoothed + own[v];
                 let len = n.norm();
                 if len > 0.0 && len.is_finite() {
@@ -360,6 +387,7 @@ impl Mesh {
             })
             .collect();
         self.normals = Some(normals);
+        approximated
     }
 
     /// Axis-aligned bounds of the positions, or `None` for an empty mesh.
@@ -561,6 +589,43 @@ mod tests {
             let hub = m.triangles[t][0] as usize;
             assert!((normals[hub].cast::<f64>() - expected).norm() < 1e-5);
         }
+    }
+
+    /// A hub whose faces each carry a different multi-bit smoothing mask (hostile ASE
+    /// input) is bounded by the work allowance: the call returns quickly and reports the
+    /// vertices it smoothed with their lowest group alone.
+    #[test]
+    fn overlapping_distinct_masks_are_bounded_and_reported() {
+        let n = 20_000u32;
+        let mut m = Mesh::default();
+        m.positions.push(Point3::origin());
+        for i in 0..=n {
+            let a = f64::from(i) * 0.001;
+            m.positions.push(Point3::new(a.cos(), a.sin(), 0.1));
+        }
+        for i in 0..n {
+            let base = m.vertex_position.len() as u32;
+            m.vertex_position.extend([0, i + 1, i + 2]);
+            m.triangles.push([base, base + 1, base + 2]);
+            // Distinct masks with at least two bits each.
+            m.smoothing_groups.push((i + 1) | 0x8000_0000);
+        }
+        m.parts.push(Part {
+            name: "fan".into(),
+            material: None,
+            triangles: 0..n as usize,
+        });
+        let approximated = m.recompute_normals();
+        assert!(
+            approximated > 0 && approximated < n as usize,
+            "{approximated}"
+        );
+        for normal in m.normals.as_ref().unwrap() {
+            assert!((normal.norm() - 1.0).abs() < 1e-5);
+        }
+        // A real mesh is never approximated.
+        let mut cube = cube(true);
+        assert_eq!(cube.recompute_normals(), 0);
     }
 
     mod properties {

@@ -9,7 +9,9 @@
 //! What the importer guarantees:
 //! - [`Mesh::positions`] holds every `v` in file order, used or not, so data indexed by OBJ
 //!   vertex number (landmark bindings, blendshape deltas) stays valid.
-//! - Render vertices are the distinct `(v, vt, vn)` corners in first-appearance order.
+//! - Render vertices are the distinct `(v, vt, vn)` corners in first-appearance order;
+//!   corners without `vn` are also split by smoothing group (and per face for `s off`), so
+//!   recomputed normals keep hard edges.
 //! - UVs are stored as `(u, 1 − v)` (glTF's top-down convention).
 //! - Triangles keep the face winding. A quad is split along its shorter diagonal unless only
 //!   the other diagonal gives two triangles facing the quad's way (a concave quad); larger
@@ -312,6 +314,11 @@ struct Corner {
     v: u32,
     vt: u32,
     vn: u32,
+    /// For a corner without `vn`: its smoothing group, or for `s off` a number unique to
+    /// its face (above `u32::MAX`), so that corners of different groups — and faceted
+    /// faces — never share a render vertex and `Mesh::recompute_normals` keeps their
+    /// edges hard. Zero when the file gives the normal.
+    split: u64,
 }
 
 /// The triangles of one `(group, material)` pair.
@@ -339,6 +346,8 @@ struct Parser {
     group: Option<String>,
     material: Option<String>,
     smoothing: u32,
+    /// Faces read so far (numbers the faceted faces' corners apart).
+    faces_read: u64,
     mtllibs: Vec<String>,
     /// Skipped statements: keyword → (count, first line).
     skipped: BTreeMap<String, (usize, usize)>,
@@ -367,6 +376,7 @@ impl Parser {
             material: None,
             // No `s` statement at all means smooth.
             smoothing: 1,
+            faces_read: 0,
             mtllibs: Vec::new(),
             skipped: BTreeMap::new(),
             fanned: (0, 0),
@@ -479,10 +489,17 @@ impl Parser {
             Some(field) if !field.is_empty() => Self::index(line, field, count, what),
             _ => Ok(NONE),
         };
+        let vn = optional(vn, self.normals.len(), "normal")?;
+        let split = match (vn, self.smoothing) {
+            (NONE, 0) => (1 << 32) + self.faces_read,
+            (NONE, group) => u64::from(group),
+            _ => 0,
+        };
         Ok(Corner {
             v: Self::index(line, v, self.positions.len(), "vertex")?,
             vt: optional(vt, self.uvs.len(), "texture vertex")?,
-            vn: optional(vn, self.normals.len(), "normal")?,
+            vn,
+            split,
         })
     }
 
@@ -511,6 +528,7 @@ impl Parser {
     }
 
     fn face(&mut self, line: usize, args: &str) -> Result<(), ImportError> {
+        self.faces_read += 1;
         let mut face = std::mem::take(&mut self.face);
         face.clear();
         for token in args.split_ascii_whitespace() {

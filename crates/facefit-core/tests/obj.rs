@@ -688,3 +688,39 @@ proptest! {
         survives(&bytes);
     }
 }
+
+/// Without `vn`, smoothing groups decide the normals: `s off` faces are faceted and two
+/// groups meet at a hard edge.
+#[test]
+fn smoothing_groups_give_hard_edges_when_the_file_has_no_normals() {
+    let cube = "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0 0 1\nv 1 0 1\nv 1 1 1\nv 0 1 1\n";
+    let faces = "f 1 4 3 2\nf 5 6 7 8\nf 1 2 6 5\nf 4 8 7 3\nf 1 5 8 4\nf 2 3 7 6\n";
+    let faceted = facefit_core::obj::import_obj(
+        format!("{cube}s off\n{faces}").as_bytes(),
+        &Default::default(),
+    )
+    .unwrap()
+    .mesh;
+    assert_eq!(faceted.vertex_count(), 24);
+    for n in faceted.normals.as_ref().unwrap() {
+        assert_eq!(
+            n.iter().filter(|c| c.abs() > 1e-6).count(),
+            1,
+            "{n:?} is not a face normal"
+        );
+    }
+    let smooth = facefit_core::obj::import_obj(
+        format!("{cube}s 1\n{faces}").as_bytes(),
+        &Default::default(),
+    )
+    .unwrap()
+    .mesh;
+    assert_eq!(smooth.vertex_count(), 8);
+    for n in smooth.normals.as_ref().unwrap() {
+        // Area weighting leans toward faces split across the corner; every axis counts.
+        assert!(
+            n.iter().all(|c| c.abs() > 0.3),
+            "{n:?} is not a corner normal"
+        );
+    }
+}
