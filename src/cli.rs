@@ -145,9 +145,8 @@ pub fn template_glb(template: &Template) -> anyhow::Result<Vec<u8>> {
 }
 
 fn inspect(path: &Path) -> anyhow::Result<dto::Inspect> {
-    let bytes =
-        std::fs::read(path).map_err(|e| BadInput(format!("reading {}: {e}", path.display())))?;
     let limits = ImportLimits::default();
+    let bytes = read_input(path, limits.max_bytes)?;
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
@@ -182,7 +181,7 @@ fn looks_like_ase(bytes: &[u8]) -> bool {
 fn build_ict(source: &Path, shapes: &Path, out: &Path) -> anyhow::Result<()> {
     let read = |dir: &Path, name: &str| {
         std::fs::read(dir.join(name))
-            .with_context(|| format!("reading {}", dir.join(name).display()))
+            .map_err(|e| BadInput(format!("reading {}: {e}", dir.join(name).display())))
     };
     let obj = read(source, "generic_neutral_mesh.obj")?;
     let mtl = read(source, "ICTFaceModelMaterial.mtl")?;
@@ -191,13 +190,15 @@ fn build_ict(source: &Path, shapes: &Path, out: &Path) -> anyhow::Result<()> {
         obj: &obj,
         mtl: &mtl,
         vertex_indices_json: &vertex_indices_json,
-    })?;
+    })
+    .map_err(|e| BadInput(e.to_string()))?;
     let packed = template::pack::encode_template(&template);
     let shapes = ict::build_shapes(
         &read(shapes, "shapes.json")?,
         &read(shapes, "expressions.f32")?,
         &read(shapes, "identities.f32")?,
-    )?;
+    )
+    .map_err(|e| BadInput(e.to_string()))?;
     std::fs::create_dir_all(out)?;
     write(&out.join("ict-head.fftemplate"), &packed)?;
     write(&out.join("ict-shapes.ffshapes"), &shapes)?;
@@ -210,6 +211,32 @@ fn build_ict(source: &Path, shapes: &Path, out: &Path) -> anyhow::Result<()> {
         shapes.len()
     );
     Ok(())
+}
+
+/// Reads a user-supplied input file, refusing anything that is not a regular file or is
+/// larger than `max_bytes` before reading it.
+fn read_input(path: &Path, max_bytes: u64) -> anyhow::Result<Vec<u8>> {
+    use std::io::Read;
+    let bad = |what: String| BadInput(format!("{}: {what}", path.display()));
+    let file = std::fs::File::open(path).map_err(|e| bad(format!("cannot open: {e}")))?;
+    let meta = file.metadata().map_err(|e| bad(e.to_string()))?;
+    if !meta.is_file() {
+        bail!(bad("not a regular file".into()));
+    }
+    if meta.len() > max_bytes {
+        bail!(bad(format!(
+            "{} bytes exceeds the limit of {max_bytes}",
+            meta.len()
+        )));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(max_bytes + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| bad(e.to_string()))?;
+    if bytes.len() as u64 > max_bytes {
+        bail!(bad(format!("more than {max_bytes} bytes")));
+    }
+    Ok(bytes)
 }
 
 /// Prints pretty JSON on stdout; a reader that closed the pipe early (`| head`) is not

@@ -202,6 +202,9 @@ fn inspect_of_garbage_or_missing_files_fails_cleanly() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    let out = facefit(&["inspect", dir.path().to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("not a regular file"));
     let out = facefit(&["inspect", dir.path().join("missing.obj").to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("missing.obj"));

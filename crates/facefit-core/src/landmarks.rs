@@ -92,7 +92,7 @@ pub struct LandmarkDef {
     pub name: String,
     pub description: String,
     pub region: Region,
-    /// Index (in the same scheme) of the mirror-image landmark, if it has one.
+    /// Index (in the same scheme) of the mirror-image landmark; `None` on the midline.
     pub mirror: Option<usize>,
     /// A contour point that follows the silhouette as the head turns (ibug68 jaw).
     pub silhouette: bool,
@@ -491,10 +491,14 @@ pub fn ibug68_mirror(i: usize) -> usize {
     }
 }
 
+/// Sets each landmark's mirror partner; a midline landmark (its own mirror image) has none.
 fn link_mirrors(landmarks: &mut [LandmarkDef], partner: impl Fn(&str) -> Option<String>) {
     for i in 0..landmarks.len() {
         if let Some(p) = partner(&landmarks[i].name) {
-            landmarks[i].mirror = landmarks.iter().position(|l| l.name == p);
+            landmarks[i].mirror = landmarks
+                .iter()
+                .position(|l| l.name == p)
+                .filter(|&m| m != i);
         }
     }
 }
@@ -546,7 +550,8 @@ mod tests {
         for (i, l) in s.landmarks.iter().enumerate() {
             assert_eq!(l.name, i.to_string());
             assert_eq!(l.silhouette, i <= 16);
-            assert!(l.mirror.is_some());
+            let midline = [8, 27, 28, 29, 30, 33, 51, 57, 62, 66].contains(&i);
+            assert_eq!(l.mirror.is_none(), midline, "{i}");
         }
         assert_eq!(ibug68_mirror(36), 45);
         assert_eq!(ibug68_mirror(41), 46);

@@ -1217,3 +1217,27 @@ proptest! {
         survives(&serde_json::to_vec(&value).unwrap());
     }
 }
+
+/// Accessors without a buffer view have no bytes behind their count: a few hundred bytes
+/// of JSON asking for millions of zero-filled vertices are refused before allocating.
+#[test]
+fn tiny_file_with_huge_viewless_accessors_is_refused() {
+    let doc = serde_json::json!({
+        "asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "targets": [{"POSITION": 1}]}]}],
+        "accessors": [
+            {"componentType": 5126, "count": 5_000_000, "type": "VEC3", "min": [0, 0, 0], "max": [0, 0, 0]},
+            {"componentType": 5126, "count": 5_000_000, "type": "VEC3"}
+        ]
+    });
+    let bytes = serde_json::to_vec(&doc).unwrap();
+    let err = facefit_core::gltf::import_gltf(&bytes, &Default::default()).unwrap_err();
+    assert!(
+        matches!(err.kind, facefit_core::ImportErrorKind::TooLarge { .. }),
+        "{err}"
+    );
+    assert_eq!(
+        err.location,
+        facefit_core::Location::Path("accessors[0].count".into())
+    );
+}

@@ -121,6 +121,9 @@ pub fn import_gltf(bytes: &[u8], limits: &ImportLimits) -> Result<Imported, Impo
     let document = Document {
         root: &root,
         buffers: load_buffers(&root, container.bin),
+        unbacked: std::cell::Cell::new(
+            UNBACKED_BYTES_PER_INPUT_BYTE * bytes.len() as u64 + (1 << 20),
+        ),
     };
     let mut builder = Builder::new(limits);
     for (i, instance) in mesh_instances(&root)?.iter().enumerate() {
@@ -491,7 +494,15 @@ fn mesh_instances(root: &json::Root) -> Result<Vec<Instance>, ImportError> {
 struct Document<'a> {
     root: &'a json::Root,
     buffers: Vec<Result<Cow<'a, [u8]>, ImportError>>,
+    /// Bytes that accessors without a buffer view (zero-filled, maybe sparse) may still
+    /// expand to: such an accessor has no bytes behind its count, so a tiny file could
+    /// otherwise ask for gigabytes.
+    unbacked: std::cell::Cell<u64>,
 }
+
+/// How many bytes of zero-filled accessor data each input byte may expand to. facefit's
+/// own sparse morph targets expand about 10×; the allowance also has a 1 MiB floor.
+const UNBACKED_BYTES_PER_INPUT_BYTE: u64 = 64;
 
 /// An accessor with its index (for error paths).
 #[derive(Clone, Copy)]
@@ -752,7 +763,22 @@ impl<'a> Document<'a> {
                     self.elements(view, &accessor.path(""), offset, count, layout, false)?;
                 (0..count as usize).map(|i| element(&elements, i)).collect()
             }
-            None => vec![zero; count as usize],
+            None => {
+                let bytes = count.saturating_mul(std::mem::size_of::<T>() as u64);
+                let left = self.unbacked.get();
+                if bytes > left {
+                    return Err(path_error(
+                        accessor.path(".count"),
+                        ImportErrorKind::TooLarge {
+                            what: "zero-filled accessor bytes (no bufferView) for this input size",
+                            value: bytes,
+                            limit: left,
+                        },
+                    ));
+                }
+                self.unbacked.set(left - bytes);
+                vec![zero; count as usize]
+            }
         };
         if let Some(sparse) = &json.sparse {
             let n = sparse.count.0;

@@ -123,7 +123,7 @@ pub fn build_template(src: &IctSource<'_>) -> Result<Template, IctError> {
         &part_kinds,
         &skin,
         &[(&facefit48, &f48), (&ibug68, &ibug_vertices)],
-    );
+    )?;
     let occluders = occluder_triangles(&mesh, &part_kinds);
     let bind = |scheme: LandmarkScheme, vertices: &[u32]| SchemeBinding {
         bindings: vertices
@@ -302,7 +302,7 @@ enum Rule {
     /// The front skin surface at the midpoint (in x, y) of two iBUG landmarks: a front
     /// probe, so eyelid points land on the outer lid, not on its inner margin.
     Between(usize, usize),
-    /// The outermost skin vertex along `axis` within 3 mm (widened up to 2 cm where the mesh is coarse) of the line through `at`
+    /// The outermost skin vertex along `axis` within 3 mm (widened in steps of 1.5× up to about 1.5 cm where the mesh is coarse) of the line through `at`
     /// parallel to it: a ray probe from outside the head.
     Probe { at: [f64; 3], axis: [f64; 3] },
 }
@@ -417,7 +417,7 @@ fn probe(
     }
     Err(data(
         "facefit48",
-        format!("probe for {name} found no skin within 2 cm"),
+        format!("probe for {name} found no skin within 1.5 cm"),
     ))
 }
 
@@ -429,7 +429,7 @@ fn derive_regions(
     kinds: &[PartKind],
     skin: &[bool],
     schemes: &[(&LandmarkScheme, &[u32])],
-) -> Vec<Region> {
+) -> Result<Vec<Region>, IctError> {
     // Every landmark of both schemes seeds its region; points on the ear and under the
     // chin reach less far, so ears and neck stay `Rest`; a few extra cheek anchors fill
     // the cheeks, which have few landmarks.
@@ -463,14 +463,12 @@ fn derive_regions(
             Region::RightCheek,
         );
         for (at, axis, region) in [(at, axis, Region::LeftCheek), right] {
-            // The anchors are fixed constants on the ICT skin, so the probe cannot miss.
-            if let Ok(p) = probe("cheek anchor", mesh, skin, at, axis) {
-                seeds.push(Seed {
-                    position: p,
-                    region,
-                    reach: REGION_CAP,
-                });
-            }
+            let p = probe("cheek anchor", mesh, skin, at, axis)?;
+            seeds.push(Seed {
+                position: p,
+                region,
+                reach: REGION_CAP,
+            });
         }
     }
     let skin_graph = EdgeGraph::new(mesh, |t| {
@@ -553,19 +551,17 @@ fn derive_regions(
             }
         }
     }
-    regions
+    Ok(regions)
 }
 
 /// For each position, the position at its mirror image (x → −x) if the mesh has one
-/// there (matched to 0.1 µm).
+/// there (matched to 0.1 µm; of coincident positions, the first counts).
 fn mirror_positions(mesh: &Mesh) -> Vec<Option<usize>> {
     let key = |x: f64, y: f64, z: f64| [x, y, z].map(|c| (c * 1e7).round() as i64);
-    let index: std::collections::HashMap<[i64; 3], usize> = mesh
-        .positions
-        .iter()
-        .enumerate()
-        .map(|(i, p)| (key(p.x, p.y, p.z), i))
-        .collect();
+    let mut index = std::collections::HashMap::<[i64; 3], usize>::new();
+    for (i, p) in mesh.positions.iter().enumerate() {
+        index.entry(key(p.x, p.y, p.z)).or_insert(i);
+    }
     mesh.positions
         .iter()
         .map(|p| index.get(&key(-p.x, p.y, p.z)).copied())

@@ -365,6 +365,14 @@ pub fn decode_template(bytes: &[u8]) -> Result<Template, PackError> {
                         return Err(s.invalid(format!("landmark triangle {triangle} out of range")));
                     }
                     let weights = [s.f32("weight")?, s.f32("weight")?, s.f32("weight")?];
+                    let sum: f32 = weights.iter().sum();
+                    if weights.iter().any(|w| !w.is_finite() || *w < -1e-4)
+                        || (sum - 1.0).abs() > 1e-3
+                    {
+                        return Err(
+                            s.invalid(format!("landmark weights {weights:?} are not barycentric"))
+                        );
+                    }
                     SurfacePoint::Barycentric { triangle, weights }
                 }
                 k => return Err(s.invalid(format!("unknown binding kind {k}"))),
