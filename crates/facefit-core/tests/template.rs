@@ -359,3 +359,19 @@ fn template_glb_round_trips_through_the_importer() {
     let names = |m: &facefit_core::Mesh| m.parts.iter().map(|p| p.name.clone()).collect::<Vec<_>>();
     assert_eq!(names(&back), names(&t.mesh));
 }
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(48))]
+    /// Flipped bytes anywhere in the packed template give an error or a valid template,
+    /// never a panic.
+    #[test]
+    fn flipped_template_bytes_never_panic(flips in proptest::collection::vec((0usize..template::DEFAULT_TEMPLATE_BYTES.len(), proptest::prelude::any::<u8>()), 1..4)) {
+        let mut b = template::DEFAULT_TEMPLATE_BYTES.to_vec();
+        for (at, byte) in flips {
+            b[at] = byte;
+        }
+        if let Ok(t) = pack::decode_template(&b) {
+            proptest::prop_assert!(t.mesh.validate().is_ok());
+        }
+    }
+}

@@ -128,6 +128,17 @@ impl<'a> Reader<'a> {
         }
         Ok(n)
     }
+    /// Checks that a section was read to its end.
+    pub fn end(&self) -> Result<(), PackError> {
+        if self.remaining() == 0 {
+            Ok(())
+        } else {
+            Err(self.invalid(format!(
+                "{} unread bytes at the end of the section",
+                self.remaining()
+            )))
+        }
+    }
     pub fn invalid(&self, what: impl Into<String>) -> PackError {
         self.invalid_at(self.pos, what)
     }
@@ -261,6 +272,7 @@ pub fn decode_template(bytes: &[u8]) -> Result<Template, PackError> {
     let name = s.str("template name")?;
     let description = s.str("template description")?;
 
+    s.end()?;
     let mut s = r.section(b"POSN")?;
     let n = s.count(12, "position count")?;
     let mut positions = Vec::with_capacity(n);
@@ -271,6 +283,7 @@ pub fn decode_template(bytes: &[u8]) -> Result<Template, PackError> {
         positions.push(Point3::new(x, y, z).cast::<f64>());
     }
 
+    s.end()?;
     let mut s = r.section(b"VERT")?;
     let nv = s.count(4, "vertex count")?;
     let has_uv = s.u8("uv flag")? != 0;
@@ -283,6 +296,7 @@ pub fn decode_template(bytes: &[u8]) -> Result<Template, PackError> {
         }
     }
 
+    s.end()?;
     let mut s = r.section(b"TRIS")?;
     let nt = s.count(16, "triangle count")?;
     let mut triangles = Vec::with_capacity(nt);
@@ -292,6 +306,7 @@ pub fn decode_template(bytes: &[u8]) -> Result<Template, PackError> {
         smoothing_groups.push(s.u32("smoothing group")?);
     }
 
+    s.end()?;
     let mut s = r.section(b"MATL")?;
     let nm = s.count(20, "material count")?;
     let mut materials = Vec::with_capacity(nm);
@@ -303,6 +318,7 @@ pub fn decode_template(bytes: &[u8]) -> Result<Template, PackError> {
         materials.push(m);
     }
 
+    s.end()?;
     let mut s = r.section(b"PART")?;
     let np = s.count(17, "part count")?;
     let mut parts = Vec::with_capacity(np);
@@ -323,6 +339,7 @@ pub fn decode_template(bytes: &[u8]) -> Result<Template, PackError> {
         part_kinds.push(kind);
     }
 
+    s.end()?;
     let mut s = r.section(b"REGN")?;
     let nr = s.count(1, "region count")?;
     if nr != positions.len() {
@@ -335,11 +352,18 @@ pub fn decode_template(bytes: &[u8]) -> Result<Template, PackError> {
             .push(Region::from_id(id).ok_or_else(|| s.invalid(format!("unknown region id {id}")))?);
     }
 
+    s.end()?;
     let mut s = r.section(b"LMKS")?;
     let ns = s.count(8, "scheme count")?;
     let mut schemes = Vec::with_capacity(ns);
     for _ in 0..ns {
         let name = s.str("scheme name")?;
+        if schemes
+            .iter()
+            .any(|b: &SchemeBinding| b.scheme.name == name)
+        {
+            return Err(s.invalid(format!("landmark scheme {name} appears twice")));
+        }
         let scheme = landmarks::scheme(&name)
             .ok_or_else(|| s.invalid(format!("unknown landmark scheme {name}")))?;
         let nb = s.count(6, "binding count")?;
@@ -384,6 +408,7 @@ pub fn decode_template(bytes: &[u8]) -> Result<Template, PackError> {
         }
         schemes.push(SchemeBinding { scheme, bindings });
     }
+    s.end()?;
     if r.remaining() != 0 {
         return Err(r.invalid("trailing bytes after the last section"));
     }
