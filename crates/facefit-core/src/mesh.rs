@@ -288,13 +288,13 @@ impl Mesh {
     /// triangle gets +Y so the result is always a unit vector. The mesh must be valid
     /// ([`Mesh::validate`]).
     ///
-    /// Cost: at each position the incident triangles are summed per distinct group value
-    /// (a sort), and each distinct vertex mask is resolved once against those sums. A
-    /// single-bit mask — what real files use — is always resolved exactly. Multi-bit
-    /// masks get a work allowance per position of 64 × its distinct groups + 4096 steps;
-    /// past it (only hostile input gets there) a vertex is smoothed with the group of its
-    /// lowest mask bit alone. Total time is thus O(n log n) for any input. Returns the
-    /// number of vertices smoothed that way (0 for every real mesh seen so far).
+    /// Cost: at each position the incident triangles are summed per distinct group value,
+    /// and each render vertex is resolved against those sums. A position may spend
+    /// 64 × its distinct groups + 4096 steps that way; past the allowance (only hostile
+    /// input gets there) per-bit sums take over, exact for single-bit masks — what real
+    /// files use — and the lowest bit alone for multi-bit ones. Total time is thus
+    /// O(n log n) for any input, and linear for real meshes. Returns the number of
+    /// vertices smoothed with their lowest bit alone (0 for every real mesh seen so far).
     pub fn recompute_normals(&mut self) -> usize {
         let np = self.positions.len();
         let nv = self.vertex_count();
@@ -316,67 +316,94 @@ impl Mesh {
             }
         }
 
-        // (position, group, triangle) for every smoothed triangle on every distinct
-        // position it touches, sorted, then summed per (position, group).
-        let mut incidence: Vec<(u32, u32, u32)> = Vec::with_capacity(self.triangles.len() * 3);
-        for (t, tri) in self.triangles.iter().enumerate() {
-            let group = self.smoothing_groups[t];
-            if group == 0 {
-                continue;
-            }
+        // Per position, its smoothed triangles (each once, however many corners it has
+        // there) grouped by smoothing value and summed: bucket by position, then sort
+        // each (short) bucket by group.
+        let distinct = |tri: &[u32; 3]| {
             let [a, b, c] = tri.map(|v| self.vertex_position[v as usize]);
-            incidence.push((a, group, t as u32));
-            if b != a {
-                incidence.push((b, group, t as u32));
-            }
-            if c != a && c != b {
-                incidence.push((c, group, t as u32));
-            }
-        }
-        incidence.sort_unstable();
+            [
+                Some(a),
+                (b != a).then_some(b),
+                (c != a && c != b).then_some(c),
+            ]
+        };
         let mut start = vec![0usize; np + 1];
-        let mut sums: Vec<(u32, Vector3<f64>)> = Vec::new();
-        let mut previous = (u32::MAX, 0);
-        for &(p, group, t) in &incidence {
-            match sums.last_mut() {
-                Some(last) if previous == (p, group) => last.1 += face[t as usize],
-                _ => {
-                    sums.push((group, face[t as usize]));
-                    start[p as usize + 1] = sums.len();
-                    previous = (p, group);
+        for (t, tri) in self.triangles.iter().enumerate() {
+            if self.smoothing_groups[t] != 0 {
+                for p in distinct(tri).into_iter().flatten() {
+                    start[p as usize + 1] += 1;
                 }
             }
         }
-        // Positions without smoothed triangles inherit the running end.
         for p in 0..np {
-            start[p + 1] = start[p + 1].max(start[p]);
+            start[p + 1] += start[p];
+        }
+        let mut fill = start.clone();
+        let mut incident = vec![(0u32, 0u32); start[np]];
+        for (t, tri) in self.triangles.iter().enumerate() {
+            let group = self.smoothing_groups[t];
+            if group != 0 {
+                for p in distinct(tri).into_iter().flatten() {
+                    incident[fill[p as usize]] = (group, t as u32);
+                    fill[p as usize] += 1;
+                }
+            }
+        }
+        let mut sums: Vec<(u32, Vector3<f64>)> = Vec::with_capacity(incident.len());
+        let mut groups_at = vec![0usize; np + 1];
+        for p in 0..np {
+            let bucket = &mut incident[start[p]..start[p + 1]];
+            bucket.sort_unstable_by_key(|&(g, _)| g);
+            let first = sums.len();
+            for &(group, t) in bucket.iter() {
+                let n = face[t as usize];
+                let len = sums.len();
+                match sums.last_mut() {
+                    Some(last) if len > first && last.0 == group => last.1 += n,
+                    _ => sums.push((group, n)),
+                }
+            }
+            groups_at[p + 1] = sums.len();
         }
 
-        // Resolve each render vertex, caching per (position, mask).
-        let mut cache: std::collections::HashMap<(u32, u32), Vector3<f64>> = Default::default();
+        // Resolve each render vertex against its position's group sums, within the
+        // position's work allowance; past it, per-bit sums serve (exact for single-bit
+        // masks, lowest bit only for multi-bit ones).
         let mut spent = vec![0usize; np];
+        let mut bit_sums: std::collections::HashMap<usize, [Vector3<f64>; 32]> = Default::default();
         let mut approximated = 0;
         let normals = (0..nv)
             .map(|v| {
-                let p = self.vertex_position[v];
-                let groups = &sums[start[p as usize]..start[p as usize + 1]];
-                let mut mask = vertex_mask[v];
+                let p = self.vertex_position[v] as usize;
+                let groups = &sums[groups_at[p]..groups_at[p + 1]];
+                let mask = vertex_mask[v];
                 let allowance = 64 * groups.len() + 4096;
-                if mask.count_ones() > 1
-                    && !cache.contains_key(&(p, mask))
-                    && spent[p as usize] + groups.len() > allowance
-                {
-                    mask &= mask.wrapping_neg(); // the lowest bit alone
-                    approximated += 1;
-                }
-                let smoothed = *cache.entry((p, mask)).or_insert_with(|| {
-                    spent[p as usize] += groups.len();
+                let smoothed = if spent[p] + groups.len() <= allowance {
+                    spent[p] += groups.len();
                     groups
                         .iter()
                         .filter(|(g, _)| g & mask != 0)
                         .map(|(_, s)| s)
                         .sum::<Vector3<f64>>()
-                });
+                } else if mask == 0 {
+                    Vector3::zeros()
+                } else {
+                    let bins = bit_sums.entry(p).or_insert_with(|| {
+                        let mut bins = [Vector3::zeros(); 32];
+                        for (g, s) in groups {
+                            for (b, bin) in bins.iter_mut().enumerate() {
+                                if g & (1 << b) != 0 {
+                                    *bin += s;
+                                }
+                            }
+                        }
+                        bins
+                    });
+                    if mask.count_ones() > 1 {
+                        approximated += 1;
+                    }
+                    bins[mask.trailing_zeros() as usize]
+                };
                 let n = smoothed + own[v];
                 let len = n.norm();
                 if len > 0.0 && len.is_finite() {
