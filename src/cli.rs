@@ -11,7 +11,10 @@ use clap::{Parser, Subcommand};
 use facefit_core::error::ImportLimits;
 use facefit_core::gltf::{GlbOptions, LandmarkSet, write_glb};
 use facefit_core::template::{self, Template, ict};
-use facefit_core::{ase, gltf, landmarks, obj};
+use facefit_core::{ase, deform, gltf, landmarks, obj};
+
+/// Largest edit document accepted.
+const EDIT_MAX_BYTES: u64 = 1 << 20;
 
 use crate::dto;
 
@@ -35,6 +38,13 @@ enum Command {
     Inspect { file: PathBuf },
     /// Print a landmark scheme (facefit48 or ibug68) as JSON.
     Landmarks { scheme: String },
+    /// Elastic editing: move landmarks of a template and write the deformed head as GLB.
+    Deform {
+        /// `{"template": "default", "scheme": …, "method": …, "displacements": {name: [dx, dy, dz]}}`
+        edit: PathBuf,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
 }
 
 #[derive(Subcommand)]
@@ -95,6 +105,40 @@ fn execute(command: Command) -> anyhow::Result<()> {
         Command::Inspect { file } => {
             let summary = inspect(&file)?;
             print_json(&summary)
+        }
+        Command::Deform { edit, output } => {
+            let bytes = read_input(&edit, EDIT_MAX_BYTES)?;
+            let edit_doc: dto::Edit = serde_json::from_slice(&bytes)
+                .map_err(|e| BadInput(format!("{}: {e}", edit.display())))?;
+            let mut template = load_template(&edit_doc.template)?;
+            let method = deform::Method::from_name(&edit_doc.method).ok_or_else(|| {
+                BadInput(format!(
+                    "{}: method: unknown method {:?}; known: regionwise, multilevel, global",
+                    edit.display(),
+                    edit_doc.method
+                ))
+            })?;
+            let displacements: Vec<(&str, nalgebra::Vector3<f64>)> = edit_doc
+                .displacements
+                .iter()
+                .map(|(name, d)| (name.as_str(), nalgebra::Vector3::from(*d)))
+                .collect();
+            let weights = deform::RegionWeights::compute(&template);
+            let config = deform::DeformConfig {
+                method,
+                ..deform::DeformConfig::default()
+            };
+            let result = deform::deform(
+                &template,
+                &weights,
+                &edit_doc.scheme,
+                &displacements,
+                &config,
+            )
+            .map_err(|e| BadInput(format!("{}: {e}", edit.display())))?;
+            template.mesh.positions = result.positions;
+            template.mesh.recompute_normals();
+            write(&output, &template_glb(&template)?)
         }
         Command::Landmarks { scheme } => {
             let s = landmarks::scheme(&scheme).ok_or_else(|| {

@@ -4,7 +4,9 @@
 use facefit_core::landmarks::LandmarkScheme;
 use facefit_core::mesh::{Imported, SourceObject};
 use facefit_core::template::Template;
-use serde::Serialize;
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
 
 /// `facefit inspect FILE`: one entry per mesh object of the file.
 #[derive(Debug, Serialize)]
@@ -103,4 +105,21 @@ impl Scheme {
             landmarks,
         }
     }
+}
+
+/// `facefit deform EDIT.json`: an elastic edit of a template. Unknown fields are errors.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Edit {
+    pub template: String,
+    pub scheme: String,
+    /// `regionwise` (default), `multilevel` or `global`.
+    #[serde(default = "default_method")]
+    pub method: String,
+    /// Landmark name → displacement `[dx, dy, dz]`, metres, template space.
+    pub displacements: BTreeMap<String, [f64; 3]>,
+}
+
+fn default_method() -> String {
+    "regionwise".to_string()
 }

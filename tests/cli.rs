@@ -232,3 +232,81 @@ fn landmarks_prints_schemes_with_regions_views_and_positions() {
     let out = facefit(&["landmarks", "nope"]);
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn deform_moves_named_landmarks_and_writes_a_valid_glb() {
+    let dir = tempfile::tempdir().unwrap();
+    let edit = dir.path().join("edit.json");
+    std::fs::write(
+        &edit,
+        r#"{"template": "default", "scheme": "facefit48", "method": "regionwise",
+            "displacements": {"pronasale": [0.0, 0.0, 0.004]}}"#,
+    )
+    .unwrap();
+    let path = artifacts().join("deform-pronasale.glb");
+    let out = facefit(&[
+        "deform",
+        edit.to_str().unwrap(),
+        "-o",
+        path.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let glb = gltf::Gltf::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    let extras: Value =
+        serde_json::from_str(glb.document.as_json().asset.extras.as_ref().unwrap().get()).unwrap();
+    let template = facefit_core::template::default_template().unwrap();
+    let before = template.landmark_positions("facefit48").unwrap();
+    let tip_before = before.iter().find(|(n, _)| *n == "pronasale").unwrap().1;
+    let tip = extras["facefit"]["landmarks"]["facefit48"]["pronasale"]
+        .as_array()
+        .unwrap()
+        .clone();
+    assert!(
+        (tip[2].as_f64().unwrap() - (tip_before.z + 0.004)).abs() < 1e-6,
+        "{tip:?}"
+    );
+    let count = glb
+        .document
+        .meshes()
+        .next()
+        .unwrap()
+        .primitives()
+        .next()
+        .unwrap()
+        .get(&gltf::Semantic::Positions)
+        .unwrap()
+        .count();
+    assert_eq!(count, template.mesh.vertex_count());
+    validate(&path);
+
+    std::fs::write(
+        &edit,
+        r#"{"template": "default", "scheme": "facefit48", "displacements": {}, "extra": 1}"#,
+    )
+    .unwrap();
+    let out = facefit(&[
+        "deform",
+        edit.to_str().unwrap(),
+        "-o",
+        path.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("extra"));
+    std::fs::write(
+        &edit,
+        r#"{"template": "default", "scheme": "facefit48", "displacements": {"nose": [0, 0, 0]}}"#,
+    )
+    .unwrap();
+    let out = facefit(&[
+        "deform",
+        edit.to_str().unwrap(),
+        "-o",
+        path.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("\"nose\""));
+}

@@ -7,11 +7,13 @@
 //! JSON wire types and HTTP.
 
 pub mod ase;
+pub mod deform;
 pub mod error;
 pub mod gltf;
 pub mod landmarks;
 pub mod mesh;
 pub mod obj;
+pub mod rbf;
 pub mod regions;
 pub mod template;
 

@@ -1,0 +1,63 @@
+#!/usr/bin/env python3
+"""Compare facefit's global RBF (Biharmonic phi(r) = r + affine) with SciPy.
+
+SciPy's RBFInterpolator(kernel="linear", degree=1) is the same interpolant: its
+"linear" kernel is -r (conditionally positive definite of order 1, the sign only flips
+the coefficients) plus a degree-1 polynomial with the same side conditions.
+
+Steps:
+  1. Write the input and facefit's result (48 template feature points, random
+     displacements, every template position as evaluation point) from Rust:
+       cargo test --release -p facefit-core --test rbf -- --ignored --nocapture
+     This writes target/tmp/rbf_compare.json and prints facefit's timings.
+  2. Run this script (needs numpy and scipy: `pip install numpy scipy`; not in CI):
+       python3 benches/compare/scipy_rbf.py [target/tmp/rbf_compare.json]
+
+Prints the maximum difference relative to the largest displacement, and fit/eval
+times of both sides with their ratio. Exits 1 if the relative difference is >= 1e-8.
+"""
+
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import RBFInterpolator
+
+
+def best_of(fn, repeats):
+    best = float("inf")
+    result = None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        result = fn()
+        best = min(best, time.perf_counter() - start)
+    return best, result
+
+
+def main():
+    root = Path(__file__).resolve().parents[2]
+    path = Path(sys.argv[1]) if len(sys.argv) > 1 else root / "target" / "tmp" / "rbf_compare.json"
+    data = json.loads(path.read_text())
+    centres = np.asarray(data["centres"], dtype=np.float64)
+    values = np.asarray(data["values"], dtype=np.float64)
+    points = np.asarray(data["points"], dtype=np.float64)
+    facefit = np.asarray(data["facefit"], dtype=np.float64)
+    print(f"{len(centres)} centres x {len(points)} points ({data['kernel']})")
+
+    t_fit, rbf = best_of(lambda: RBFInterpolator(centres, values, kernel="linear", degree=1), 20)
+    t_eval, scipy_result = best_of(lambda: rbf(points), 5)
+
+    scale = np.abs(values).max()
+    diff = np.abs(scipy_result - facefit).max() / scale
+    at_centres = np.abs(rbf(centres) - values).max() / scale
+    print(f"max |scipy - facefit| / max|d| = {diff:.3e}   (scipy at centres: {at_centres:.1e})")
+    ff_fit, ff_eval = data["facefit_fit_seconds"], data["facefit_eval_seconds"]
+    print(f"fit : scipy {t_fit * 1e3:8.3f} ms   facefit {ff_fit * 1e3:8.3f} ms   ratio {t_fit / ff_fit:6.1f}x")
+    print(f"eval: scipy {t_eval * 1e3:8.3f} ms   facefit {ff_eval * 1e3:8.3f} ms   ratio {t_eval / ff_eval:6.1f}x")
+    return 0 if diff < 1e-8 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
