@@ -37,6 +37,46 @@ fn benches(c: &mut Criterion) {
         b.iter(|| facefit_core::ase::import_ase(black_box(&ase), &limits).unwrap())
     });
 
+    let weights = facefit_core::deform::RegionWeights::compute(&t);
+    c.bench_function("deform/region_weights", |b| {
+        b.iter(|| facefit_core::deform::RegionWeights::compute(black_box(&t)))
+    });
+    let displacements: Vec<(&str, nalgebra::Vector3<f64>)> = t
+        .scheme("facefit48")
+        .unwrap()
+        .scheme
+        .landmarks
+        .iter()
+        .enumerate()
+        .map(|(i, l)| {
+            (
+                l.name.as_str(),
+                nalgebra::Vector3::new((i as f64).sin(), (i as f64).cos(), 0.5) * 0.003,
+            )
+        })
+        .collect();
+    for method in facefit_core::deform::Method::ALL {
+        let config = facefit_core::deform::DeformConfig {
+            method,
+            ..Default::default()
+        };
+        c.bench_function(
+            &format!("deform/{}_48_landmarks_whole_template", method.name()),
+            |b| {
+                b.iter(|| {
+                    facefit_core::deform::deform(
+                        &t,
+                        &weights,
+                        "facefit48",
+                        black_box(&displacements),
+                        &config,
+                    )
+                    .unwrap()
+                })
+            },
+        );
+    }
+
     let regions = t.region_ids();
     let options = GlbOptions {
         regions: Some(&regions),
