@@ -14,7 +14,7 @@ use std::collections::HashMap;
 use nalgebra::{Point3, Vector3};
 
 use crate::rbf::multilevel::{MultilevelConfig, fit_multilevel};
-use crate::rbf::thinning::{Levels, ThinningConfig, thin};
+use crate::rbf::thinning::{Levels, ThinningConfig, thin_mirrored};
 use crate::rbf::{Kernel, Polynomial, RbfError, pighin};
 use crate::regions::{EdgeGraph, Region};
 use crate::template::{PartKind, SchemeBinding, SurfacePoint, Template};
@@ -227,6 +227,8 @@ pub fn deform(
         .iter()
         .map(|l| l.region.id())
         .collect();
+    // Mirror pairs leave the levels together, so symmetric edits stay symmetric.
+    let mirror: Vec<Option<usize>> = binding.scheme.landmarks.iter().map(|l| l.mirror).collect();
     let positions = &template.mesh.positions;
 
     let (field, levels) = match config.method {
@@ -242,12 +244,12 @@ pub fn deform(
             (f.eval_many(positions), None)
         }
         Method::Multilevel => {
-            let levels = thin(&centres, &regions, &config.thinning)?;
+            let levels = thin_mirrored(&centres, &regions, &mirror, &config.thinning)?;
             let f = fit_multilevel(&centres, &values, &levels, &config.multilevel)?;
             (f.eval_many(positions), Some(levels))
         }
         Method::Regionwise => {
-            let levels = thin(&centres, &regions, &config.thinning)?;
+            let levels = thin_mirrored(&centres, &regions, &mirror, &config.thinning)?;
             let field = regionwise(
                 template, weights, binding, &centres, &values, &levels, config,
             )?;

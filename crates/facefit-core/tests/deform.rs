@@ -141,9 +141,7 @@ fn mirror_symmetric_input_gives_mirror_symmetric_output() {
         .enumerate()
         .map(|(i, p)| (key(p), i))
         .collect();
-    // The paper's multilevel mode thins region by region in a fixed order, which does
-    // not keep mirror pairs together, so its levels (and output) are not symmetric.
-    for method in [Method::Regionwise, Method::Global] {
+    for method in Method::ALL {
         let out = run(method, "facefit48", &d);
         let mut worst: f64 = 0.0;
         for (p, q) in t.mesh.positions.iter().enumerate() {

@@ -701,3 +701,32 @@ fn write_scipy_comparison_and_time() {
     std::fs::write(&path, serde_json::to_vec(&json).unwrap()).unwrap();
     println!("wrote {}", path.display());
 }
+
+/// Mirror pairs of facefit48 leave the levels together: every level is closed under the
+/// mirror map, and the level sizes are still the configured ones.
+#[test]
+fn mirrored_thinning_keeps_every_level_symmetric() {
+    let (points, regions) = features();
+    let scheme = facefit_core::landmarks::facefit48();
+    let mirror: Vec<Option<usize>> = scheme.landmarks.iter().map(|l| l.mirror).collect();
+    let levels =
+        facefit_core::rbf::thin_mirrored(&points, &regions, &mirror, &ThinningConfig::default())
+            .unwrap();
+    let sizes: Vec<usize> = levels.levels.iter().map(Vec::len).collect();
+    assert_eq!(sizes, vec![28, 36, 48]);
+    for level in &levels.levels {
+        for &i in level {
+            if let Some(m) = mirror[i] {
+                assert!(
+                    level.contains(&m),
+                    "{} without {}",
+                    scheme.landmarks[i].name,
+                    scheme.landmarks[m].name
+                );
+            }
+        }
+    }
+    for w in levels.levels.windows(2) {
+        assert!(w[0].iter().all(|i| w[1].contains(i)));
+    }
+}

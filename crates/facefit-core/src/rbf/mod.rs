@@ -24,7 +24,7 @@ use nalgebra::{DMatrix, Matrix3, Point3, SymmetricEigen, Vector3};
 pub use kernel::{Kernel, WendlandKind};
 pub use multilevel::{Multilevel, MultilevelConfig, MultilevelWarning, fit_multilevel};
 pub use pighin::{Interpolant, fit};
-pub use thinning::{Levels, ThinningConfig, thin};
+pub use thinning::{Levels, ThinningConfig, thin, thin_mirrored};
 
 /// Why an interpolant could not be built. Index fields are indices into the caller's
 /// centre list.

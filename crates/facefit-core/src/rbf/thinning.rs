@@ -70,6 +70,27 @@ pub fn thin(
     regions: &[u8],
     config: &ThinningConfig,
 ) -> Result<Levels, RbfError> {
+    thin_mirrored(points, regions, &vec![None; points.len()], config)
+}
+
+/// [`thin`] for a mirror-symmetric point set: `mirror[i]` is the index of point i's
+/// mirror partner (`None` on the midline). A point and its partner leave together, so
+/// mirror-symmetric input gives mirror-symmetric levels; when only one more point may
+/// go, a midline point is taken. Should no midline point be left to take, single
+/// sided points go (the levels are then no longer symmetric).
+pub fn thin_mirrored(
+    points: &[Point3<f64>],
+    regions: &[u8],
+    mirror: &[Option<usize>],
+    config: &ThinningConfig,
+) -> Result<Levels, RbfError> {
+    if mirror.len() != points.len() || mirror.iter().flatten().any(|&m| m >= points.len()) {
+        return Err(RbfError::InvalidConfig(format!(
+            "mirror table has {} entries (or an index out of range) for {} points",
+            mirror.len(),
+            points.len()
+        )));
+    }
     if regions.len() != points.len() {
         return Err(RbfError::LengthMismatch {
             centres: points.len(),
@@ -102,20 +123,42 @@ pub fn thin(
     let mut recorded = vec![(0..n).collect::<Vec<_>>()];
     for &target in &config.targets {
         let mut min_keep = config.min_per_region;
+        let mut allow_single = false;
         while count > target {
             let mut removed_any = false;
             for &region in &region_ids {
                 let mut removed_here = 0;
                 while removed_here < config.cap_per_region && count > target {
+                    let partner = |i: usize| mirror[i].filter(|&m| alive[m] && m != i);
+                    // With one point left to remove, only a midline point keeps symmetry.
+                    let one_left = count == target + 1 && !allow_single;
                     let members: Vec<usize> = (0..n)
                         .filter(|&i| alive[i] && regions[i] == region)
                         .collect();
                     if members.len() <= min_keep {
                         break;
                     }
-                    let victim = choose_victim(points, &members, config.neighbours);
+                    let candidates: Vec<usize> = if one_left {
+                        members
+                            .iter()
+                            .copied()
+                            .filter(|&i| partner(i).is_none())
+                            .collect()
+                    } else {
+                        members.clone()
+                    };
+                    if candidates.is_empty() {
+                        break;
+                    }
+                    let victim =
+                        choose_victim_among(points, &members, &candidates, config.neighbours);
+                    let pair = if allow_single { None } else { partner(victim) };
                     alive[victim] = false;
                     count -= 1;
+                    if let Some(m) = pair {
+                        alive[m] = false;
+                        count -= 1;
+                    }
                     removed_here += 1;
                     removed_any = true;
                 }
@@ -125,7 +168,11 @@ pub fn thin(
             }
             if !removed_any {
                 // Every region is at its minimum: relax it (SPEC §3.4). min_keep = 0
-                // always lets a non-empty region lose a point, so this terminates.
+                // always lets a non-empty region lose a point; if even that finds no
+                // midline point to take, give up symmetry, so this terminates.
+                if min_keep == 0 {
+                    allow_single = true;
+                }
                 min_keep = min_keep.saturating_sub(1);
             }
         }
@@ -135,12 +182,19 @@ pub fn thin(
     Ok(Levels { levels: recorded })
 }
 
-/// The point of `members` (ascending indices, ≥ 1) to remove.
-fn choose_victim(points: &[Point3<f64>], members: &[usize], k: usize) -> usize {
-    let stats: Vec<(f64, f64)> = members
+/// The point of `candidates` (a subset of `members`, ascending, ≥ 1) to remove, with
+/// neighbours taken among `members`.
+fn choose_victim_among(
+    points: &[Point3<f64>],
+    members: &[usize],
+    candidates: &[usize],
+    k: usize,
+) -> usize {
+    let stats: Vec<(f64, f64)> = candidates
         .iter()
         .map(|&i| neighbour_range(points, members, i, k))
         .collect();
+    let members = candidates;
     // Strict Pareto winner: strictly smaller in both d_min and d_max than every other.
     for (a, &(dmin_a, dmax_a)) in stats.iter().enumerate() {
         let dominates_all = stats
