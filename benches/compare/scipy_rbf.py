@@ -6,12 +6,12 @@ SciPy's RBFInterpolator(kernel="linear", degree=1) is the same interpolant: its
 the coefficients) plus a degree-1 polynomial with the same side conditions.
 
 Steps:
-  1. Write the input and facefit's result (48 template feature points, random
+  1. Write the input and facefit's result (48 template feature points, fixed
      displacements, every template position as evaluation point) from Rust:
-       cargo test --release -p facefit-core --test rbf -- --ignored --nocapture
-     This writes target/tmp/rbf_compare.json and prints facefit's timings.
+       cargo run --release -p facefit-core --example rbf_compare
+     This writes target/rbf_compare.json and prints facefit's timings.
   2. Run this script (needs numpy and scipy: `pip install numpy scipy`; not in CI):
-       python3 benches/compare/scipy_rbf.py [target/tmp/rbf_compare.json]
+       python3 benches/compare/scipy_rbf.py [target/rbf_compare.json]
 
 Prints the maximum difference relative to the largest displacement, and fit/eval
 times of both sides with their ratio. Exits 1 if the relative difference is >= 1e-8.
@@ -38,7 +38,7 @@ def best_of(fn, repeats):
 
 def main():
     root = Path(__file__).resolve().parents[2]
-    path = Path(sys.argv[1]) if len(sys.argv) > 1 else root / "target" / "tmp" / "rbf_compare.json"
+    path = Path(sys.argv[1]) if len(sys.argv) > 1 else root / "target" / "rbf_compare.json"
     data = json.loads(path.read_text())
     centres = np.asarray(data["centres"], dtype=np.float64)
     values = np.asarray(data["values"], dtype=np.float64)
@@ -56,6 +56,13 @@ def main():
     ff_fit, ff_eval = data["facefit_fit_seconds"], data["facefit_eval_seconds"]
     print(f"fit : scipy {t_fit * 1e3:8.3f} ms   facefit {ff_fit * 1e3:8.3f} ms   ratio {t_fit / ff_fit:6.1f}x")
     print(f"eval: scipy {t_eval * 1e3:8.3f} ms   facefit {ff_eval * 1e3:8.3f} ms   ratio {t_eval / ff_eval:6.1f}x")
+    total = t_fit + t_eval
+    print(f"fit + eval: scipy {total * 1e3:8.3f} ms   facefit global {(ff_fit + ff_eval) * 1e3:8.3f} ms   "
+          f"ratio {total / (ff_fit + ff_eval):6.1f}x")
+    if "facefit_regionwise_seconds" in data:
+        rw = data["facefit_regionwise_seconds"]
+        print(f"whole-template deformation: facefit regionwise {rw * 1e3:8.3f} ms   "
+              f"vs scipy fit + eval {total / rw:6.1f}x")
     return 0 if diff < 1e-8 else 1
 
 
