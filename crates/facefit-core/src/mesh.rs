@@ -427,6 +427,21 @@ impl Mesh {
         )
     }
 
+    /// For each position, the position at its mirror image across the x = 0 plane
+    /// (x → −x), matched after rounding coordinates to `resolution` (model units); of
+    /// coincident positions the first counts. `None` where there is no mirror vertex.
+    pub fn mirror_positions(&self, resolution: f64) -> Vec<Option<usize>> {
+        let key = |x: f64, y: f64, z: f64| [x, y, z].map(|c| (c / resolution).round() as i64);
+        let mut index = std::collections::HashMap::<[i64; 3], usize>::new();
+        for (i, p) in self.positions.iter().enumerate() {
+            index.entry(key(p.x, p.y, p.z)).or_insert(i);
+        }
+        self.positions
+            .iter()
+            .map(|p| index.get(&key(-p.x, p.y, p.z)).copied())
+            .collect()
+    }
+
     /// The part whose range holds triangle `t`.
     pub fn part_of_triangle(&self, t: usize) -> Option<usize> {
         self.parts.iter().position(|p| p.triangles.contains(&t))

@@ -133,19 +133,12 @@ fn mirror_symmetric_input_gives_mirror_symmetric_output() {
             _ => {}
         }
     }
-    let key = |p: &Point3<f64>| [p.x, p.y, p.z].map(|c| (c * 1e6).round() as i64);
-    let index: std::collections::HashMap<_, _> = t
-        .mesh
-        .positions
-        .iter()
-        .enumerate()
-        .map(|(i, p)| (key(p), i))
-        .collect();
+    let mirror = t.mesh.mirror_positions(1e-6);
     for method in Method::ALL {
         let out = run(method, "facefit48", &d);
         let mut worst: f64 = 0.0;
-        for (p, q) in t.mesh.positions.iter().enumerate() {
-            if let Some(&m) = index.get(&key(&Point3::new(-q.x, q.y, q.z))) {
+        for (p, m) in mirror.iter().enumerate() {
+            if let Some(m) = *m {
                 let (a, b) = (out[p], out[m]);
                 worst = worst.max((Point3::new(-a.x, a.y, a.z) - b).norm());
             }

@@ -18,30 +18,6 @@ fn load() -> Template {
     template::default_template().expect("built-in template decodes")
 }
 
-/// Index of each position's mirror image (x → −x), found by exact coordinate match
-/// after rounding to 1 µm; `None` where the mesh has no mirror vertex.
-fn mirror_map(t: &Template) -> Vec<Option<usize>> {
-    let key = |p: &Point3<f64>| {
-        (
-            (p.x * 1e6).round() as i64,
-            (p.y * 1e6).round() as i64,
-            (p.z * 1e6).round() as i64,
-        )
-    };
-    let index: std::collections::HashMap<_, _> = t
-        .mesh
-        .positions
-        .iter()
-        .enumerate()
-        .map(|(i, p)| (key(p), i))
-        .collect();
-    t.mesh
-        .positions
-        .iter()
-        .map(|p| index.get(&key(&Point3::new(-p.x, p.y, p.z))).copied())
-        .collect()
-}
-
 #[test]
 fn default_template_decodes_valid_in_metres() {
     let start = Instant::now();
@@ -115,7 +91,8 @@ fn every_landmark_lies_in_its_own_region_and_all_regions_are_used() {
 #[test]
 fn regions_and_landmarks_are_mirror_symmetric() {
     let t = load();
-    let mirror = mirror_map(&t);
+    // Mirror vertices matched to 1 µm.
+    let mirror = t.mesh.mirror_positions(1e-6);
     let mut checked = 0;
     for (p, m) in mirror.iter().enumerate() {
         if let Some(m) = *m {

@@ -486,7 +486,7 @@ fn derive_regions(
         .filter(|s| s.region.mirror() == s.region)
         .collect();
     let midline_regions = label_by_nearest_seed(&skin_graph, &midline_seeds);
-    for (p, m) in mirror_positions(mesh).into_iter().enumerate() {
+    for (p, m) in mesh.mirror_positions(1e-7).into_iter().enumerate() {
         match m {
             Some(m) if m == p && regions[p].mirror() != regions[p] => {
                 regions[p] = midline_regions[p]
@@ -552,20 +552,6 @@ fn derive_regions(
         }
     }
     Ok(regions)
-}
-
-/// For each position, the position at its mirror image (x → −x) if the mesh has one
-/// there (matched to 0.1 µm; of coincident positions, the first counts).
-fn mirror_positions(mesh: &Mesh) -> Vec<Option<usize>> {
-    let key = |x: f64, y: f64, z: f64| [x, y, z].map(|c| (c * 1e7).round() as i64);
-    let mut index = std::collections::HashMap::<[i64; 3], usize>::new();
-    for (i, p) in mesh.positions.iter().enumerate() {
-        index.entry(key(p.x, p.y, p.z)).or_insert(i);
-    }
-    mesh.positions
-        .iter()
-        .map(|p| index.get(&key(-p.x, p.y, p.z)).copied())
-        .collect()
 }
 
 /// Distinct positions of a part, ascending.
