@@ -110,7 +110,9 @@ fn execute(command: Command) -> anyhow::Result<()> {
             let bytes = read_input(&edit, EDIT_MAX_BYTES)?;
             let edit_doc: dto::Edit = serde_json::from_slice(&bytes)
                 .map_err(|e| BadInput(format!("{}: {e}", edit.display())))?;
-            let mut template = load_template(&edit_doc.template)?;
+            check_template_name(&edit_doc.template)?;
+            let (template, weights) =
+                deform::default_prepared().context("decoding the built-in template")?;
             let method = deform::Method::from_name(&edit_doc.method).ok_or_else(|| {
                 BadInput(format!(
                     "{}: method: unknown method {:?}; known: regionwise, multilevel, global",
@@ -123,22 +125,17 @@ fn execute(command: Command) -> anyhow::Result<()> {
                 .iter()
                 .map(|(name, d)| (name.as_str(), nalgebra::Vector3::from(*d)))
                 .collect();
-            let weights = deform::RegionWeights::compute(&template);
             let config = deform::DeformConfig {
                 method,
                 ..deform::DeformConfig::default()
             };
-            let result = deform::deform(
-                &template,
-                &weights,
-                &edit_doc.scheme,
-                &displacements,
-                &config,
-            )
-            .map_err(|e| BadInput(format!("{}: {e}", edit.display())))?;
-            template.mesh.positions = result.positions;
-            template.mesh.recompute_normals();
-            write(&output, &template_glb(&template)?)
+            let result =
+                deform::deform(template, weights, &edit_doc.scheme, &displacements, &config)
+                    .map_err(|e| BadInput(format!("{}: {e}", edit.display())))?;
+            let mut deformed = template.clone();
+            deformed.mesh.positions = result.positions;
+            deformed.mesh.recompute_normals();
+            write(&output, &template_glb(&deformed)?)
         }
         Command::Landmarks { scheme } => {
             let s = landmarks::scheme(&scheme).ok_or_else(|| {
@@ -154,13 +151,18 @@ fn execute(command: Command) -> anyhow::Result<()> {
 }
 
 fn load_template(name: &str) -> anyhow::Result<Template> {
+    check_template_name(name)?;
+    template::default_template().context("decoding the built-in template")
+}
+
+fn check_template_name(name: &str) -> anyhow::Result<()> {
     if name != template::DEFAULT_TEMPLATE_NAME {
         bail!(BadInput(format!(
             "unknown template {name:?}; known: {}",
             template::DEFAULT_TEMPLATE_NAME
         )));
     }
-    template::default_template().context("decoding the built-in template")
+    Ok(())
 }
 
 /// The GLB of a neutral template: its mesh, `_REGION`, and the landmarks of every scheme.

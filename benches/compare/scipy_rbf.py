@@ -5,19 +5,21 @@ SciPy's RBFInterpolator(kernel="linear", degree=1) is the same interpolant: its
 "linear" kernel is -r (conditionally positive definite of order 1, the sign only flips
 the coefficients) plus a degree-1 polynomial with the same side conditions.
 
-Steps:
-  1. Write the input and facefit's result (48 template feature points, fixed
-     displacements, every template position as evaluation point) from Rust:
-       cargo run --release -p facefit-core --example rbf_compare
-     This writes target/rbf_compare.json and prints facefit's timings.
-  2. Run this script (needs numpy and scipy: `pip install numpy scipy`; not in CI):
-       python3 benches/compare/scipy_rbf.py [target/rbf_compare.json]
+One command (needs numpy and scipy: `pip install numpy scipy`; not in CI):
+    python3 benches/compare/scipy_rbf.py
+It first runs facefit's side,
+    cargo run --release -p facefit-core --example rbf_compare target/rbf_compare.json
+which writes the input (48 template feature points, fixed displacements, every
+template position as evaluation point), facefit's answer and facefit's timings; then
+it times SciPy on the same data in the same run. Pass a JSON path to skip the cargo
+step and reuse a file.
 
 Prints the maximum difference relative to the largest displacement, and fit/eval
 times of both sides with their ratio. Exits 1 if the relative difference is >= 1e-8.
 """
 
 import json
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -38,7 +40,15 @@ def best_of(fn, repeats):
 
 def main():
     root = Path(__file__).resolve().parents[2]
-    path = Path(sys.argv[1]) if len(sys.argv) > 1 else root / "target" / "rbf_compare.json"
+    if len(sys.argv) > 1:
+        path = Path(sys.argv[1])
+    else:
+        path = root / "target" / "rbf_compare.json"
+        subprocess.run(
+            ["cargo", "run", "--release", "-q", "-p", "facefit-core", "--example", "rbf_compare", str(path)],
+            cwd=root,
+            check=True,
+        )
     data = json.loads(path.read_text())
     centres = np.asarray(data["centres"], dtype=np.float64)
     values = np.asarray(data["values"], dtype=np.float64)
@@ -47,7 +57,7 @@ def main():
     print(f"{len(centres)} centres x {len(points)} points ({data['kernel']})")
 
     t_fit, rbf = best_of(lambda: RBFInterpolator(centres, values, kernel="linear", degree=1), 20)
-    t_eval, scipy_result = best_of(lambda: rbf(points), 5)
+    t_eval, scipy_result = best_of(lambda: rbf(points), 20)
 
     scale = np.abs(values).max()
     diff = np.abs(scipy_result - facefit).max() / scale

@@ -43,14 +43,14 @@ fn main() {
     let (fit_s, global) = best_of(200, || {
         pighin::fit(&centres, &values, Kernel::Biharmonic, Polynomial::Affine).expect("fit")
     });
-    let (eval_s, result) = best_of(20, || global.eval_many(points));
+    let (eval_s, result) = best_of(200, || global.eval_many(points));
     let weights = RegionWeights::compute(&t);
     let names: Vec<(&str, Vector3<f64>)> = landmarks
         .iter()
         .map(|(n, _)| *n)
         .zip(values.iter().copied())
         .collect();
-    let (regionwise_s, _) = best_of(20, || {
+    let (regionwise_s, _) = best_of(200, || {
         deform(&t, &weights, "facefit48", &names, &DeformConfig::default()).expect("deform")
     });
 

@@ -9,7 +9,8 @@
 //! which is what keeps `regionwise` local: moving only the nose does not move the
 //! forehead or the neck.
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex, OnceLock};
 
 use nalgebra::{Point3, Vector3};
 
@@ -17,7 +18,7 @@ use crate::rbf::multilevel::{MultilevelConfig, fit_multilevel};
 use crate::rbf::thinning::{Levels, ThinningConfig, thin_mirrored};
 use crate::rbf::{Kernel, Polynomial, RbfError, pighin};
 use crate::regions::{EdgeGraph, Region};
-use crate::template::{PartKind, SchemeBinding, SurfacePoint, Template};
+use crate::template::{PackError, PartKind, SchemeBinding, SurfacePoint, Template};
 
 /// How to interpolate the landmark displacements over the head.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -56,6 +57,9 @@ pub struct DeformConfig {
     pub pighin_scale: f64,
     /// Region blending band as a fraction of face width (`regionwise`).
     pub band: f64,
+    /// Width of the fade of the face's field into `Rest` (neck, scalp), as a fraction of
+    /// face width (`regionwise`).
+    pub rest_band: f64,
     /// Largest CSRBF support of the per-region interpolants, as a fraction of face width
     /// (`regionwise`): keeps each region's influence near the region.
     pub region_support: f64,
@@ -69,6 +73,7 @@ impl Default for DeformConfig {
             multilevel: MultilevelConfig::default(),
             pighin_scale: 0.3,
             band: 0.08,
+            rest_band: 0.25,
             region_support: 0.15,
         }
     }
@@ -93,6 +98,8 @@ pub enum DeformError {
     },
     #[error("landmarks {a} and {b} would land on the same point")]
     DuplicateTargets { a: String, b: String },
+    #[error("region weights were computed for {weights} positions, the template has {positions}")]
+    WeightsMismatch { weights: usize, positions: usize },
     #[error("interpolation failed: {0}")]
     Rbf(#[from] RbfError),
 }
@@ -109,20 +116,56 @@ pub struct Deformation {
     pub levels: Option<Levels>,
 }
 
-/// Soft region weights over the template (SPEC §4.1): a partition of unity per position,
-/// from geodesic distances to each region. Compute once per template and reuse.
-#[derive(Debug, Clone, PartialEq)]
+/// Everything about a template that a deformation can precompute (SPEC §4.1): geodesic
+/// distances to each region, the rigid bodies, and — per landmark scheme and blending
+/// band, on first use — the sparse soft-region-weight table. Compute once per template
+/// and share it (it is `Sync`); [`default_prepared`] holds the built-in template's.
+#[derive(Debug)]
 pub struct RegionWeights {
     /// Geodesic distance (metres) from each position to each region, `[region][position]`;
     /// infinite where the region is not reachable on the skin.
     distance: Vec<Vec<f64>>,
     /// Whether a position is on the skin graph (others take their own region's weight).
     on_skin: Vec<bool>,
+    /// Per position: geodesic distance to the nearest face (non-`Rest`) skin position
+    /// and that position (`u32::MAX` if none is reachable).
+    nearest_face: Vec<(f64, u32)>,
     face_width: f64,
+    /// Positions of each rigid body (one per rigid part kind and region), sorted.
+    rigid_bodies: Vec<Vec<u32>>,
+    /// Length of the bounding-box diagonal and height of the template, metres.
+    size: f64,
+    height: f64,
+    /// Blend tables already built, one per (scheme, band).
+    blends: Mutex<Vec<Arc<Blend>>>,
+    /// Thinning levels already built, one per (scheme, thinning parameters): they depend
+    /// only on the template's landmark positions.
+    levels: Mutex<Vec<(String, ThinningConfig, Arc<Levels>)>>,
+}
+
+/// The soft region weights of one (scheme, band): per face region, the positions where
+/// its weight is positive, with the weights and the points gathered for evaluation.
+#[derive(Debug)]
+struct Blend {
+    scheme: String,
+    /// (band, rest band), fractions of face width.
+    bands: (f64, f64),
+    /// Indexed by region id; `Rest` (0) stays empty: it carries no data and never moves.
+    regions: Vec<RegionBlend>,
+    /// `w[region]` at each landmark of the scheme.
+    landmark_weights: Vec<[f64; 9]>,
+}
+
+#[derive(Debug, Default)]
+struct RegionBlend {
+    positions: Vec<u32>,
+    weights: Vec<f64>,
+    points: Vec<Point3<f64>>,
 }
 
 impl RegionWeights {
-    /// Geodesic distances over the template's skin (one multi-source Dijkstra per region).
+    /// Geodesic distances over the template's skin (one multi-source Dijkstra per region)
+    /// and the rigid bodies.
     pub fn compute(template: &Template) -> Self {
         let mesh = &template.mesh;
         let skin_triangle = |t: usize| {
@@ -150,18 +193,39 @@ impl RegionWeights {
                     .collect()
             })
             .collect();
-        let face_width = face_width(template);
+        let face_seeds: Vec<u32> = (0..mesh.positions.len())
+            .filter(|&p| on_skin[p] && template.regions[p] != Region::Rest)
+            .map(|p| p as u32)
+            .collect();
+        let nearest_face = graph
+            .nearest_seed(&face_seeds)
+            .into_iter()
+            .map(|(d, s)| match s {
+                u32::MAX => (d, u32::MAX),
+                s => (d, face_seeds[s as usize]),
+            })
+            .collect();
+        let bounds = mesh.bounds();
         Self {
             distance,
             on_skin,
-            face_width,
+            nearest_face,
+            face_width: face_width(template),
+            rigid_bodies: rigid_bodies(template),
+            size: bounds.map_or(1.0, |(lo, hi)| (hi - lo).norm()),
+            height: bounds.map_or(1e-3, |(lo, hi)| (hi.y - lo.y).max(1e-3)),
+            blends: Mutex::new(Vec::new()),
+            levels: Mutex::new(Vec::new()),
         }
     }
 
-    /// Weights `w[region]` at position `p` for band `b` (metres): the face regions'
-    /// weights are ψ(g_r/b) normalised to sum 1, then faded to zero toward `Rest` by
-    /// 1 − ψ(g_rest/b_rest), so `Rest` (which carries no data) never moves and the face
-    /// meets it continuously. Off the skin, a position belongs wholly to its own region.
+    /// Weights `w[region]` at position `p` for band `b` and rest band `b_rest` (metres).
+    /// On the face, ψ(g_r/b) normalised to sum 1, so `Rest` has no weight anywhere on
+    /// the face and every landmark is interpolated exactly. On `Rest` skin, the weights
+    /// of the nearest face position faded by ψ(g_face/b_rest): the face's field carries
+    /// on into the neck and scalp and dies out over `b_rest` instead of stopping at the
+    /// border (a border pinned to zero folds the skin under a chin that moves).
+    /// Off the skin, a position belongs wholly to its own region.
     fn at(&self, template: &Template, p: usize, b: f64, b_rest: f64) -> [f64; 9] {
         let mut w = [0.0; 9];
         let own = template.regions[p].id() as usize;
@@ -172,16 +236,149 @@ impl RegionWeights {
             return w;
         }
         if own == 0 {
+            let (g_face, nearest) = self.nearest_face[p];
+            if nearest == u32::MAX || g_face >= b_rest {
+                return w;
+            }
+            let fade = wendland(g_face / b_rest);
+            let mut w = self.at(template, nearest as usize, b, b_rest);
+            w.iter_mut().for_each(|x| *x *= fade);
             return w;
         }
         for (r, weight) in w.iter_mut().enumerate().skip(1) {
             *weight = wendland(self.distance[r][p] / b);
         }
         let sum: f64 = w.iter().sum();
-        let fade = 1.0 - wendland(self.distance[0][p] / b_rest);
-        w.iter_mut().for_each(|x| *x *= fade / sum);
+        w.iter_mut().for_each(|x| *x /= sum);
         w
     }
+
+    /// The blend table of `binding`'s scheme for `band` (fraction of face width), built
+    /// on first use and kept.
+    fn blend(&self, template: &Template, binding: &SchemeBinding, bands: (f64, f64)) -> Arc<Blend> {
+        let mut cache = self.blends.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(found) = cache
+            .iter()
+            .find(|b| b.bands == bands && b.scheme == binding.scheme.name)
+        {
+            return Arc::clone(found);
+        }
+        let built = Arc::new(self.build_blend(template, binding, bands));
+        cache.push(Arc::clone(&built));
+        built
+    }
+
+    /// The thinning levels of `binding`'s scheme (SPEC §3.4), built on first use and kept.
+    fn levels(
+        &self,
+        binding: &SchemeBinding,
+        centres: &[Point3<f64>],
+        config: &ThinningConfig,
+    ) -> Result<Arc<Levels>, RbfError> {
+        let name = &binding.scheme.name;
+        let mut cache = self.levels.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, _, found)) = cache.iter().find(|(s, c, _)| s == name && c == config) {
+            return Ok(Arc::clone(found));
+        }
+        let landmarks = &binding.scheme.landmarks;
+        let regions: Vec<u8> = landmarks.iter().map(|l| l.region.id()).collect();
+        // Mirror pairs leave the levels together, so symmetric edits stay symmetric.
+        let mirror: Vec<Option<usize>> = landmarks.iter().map(|l| l.mirror).collect();
+        let built = Arc::new(thin_mirrored(centres, &regions, &mirror, config)?);
+        cache.push((name.to_string(), config.clone(), Arc::clone(&built)));
+        Ok(built)
+    }
+
+    fn build_blend(
+        &self,
+        template: &Template,
+        binding: &SchemeBinding,
+        (band, rest_band): (f64, f64),
+    ) -> Blend {
+        let positions = &template.mesh.positions;
+        let b = band * self.face_width;
+        let b_rest = (rest_band * self.face_width).max(1e-6);
+        let landmark_position: Vec<Option<usize>> = binding
+            .bindings
+            .iter()
+            .map(|bd| match bd.point {
+                SurfacePoint::Vertex(p) => Some(p as usize),
+                _ => None,
+            })
+            .collect();
+        let mut regions: Vec<RegionBlend> = (0..9).map(|_| RegionBlend::default()).collect();
+        for (p, &point) in positions.iter().enumerate() {
+            let w = self.at(template, p, b, b_rest);
+            for (r, &wr) in w.iter().enumerate().skip(1) {
+                if wr > 0.0 {
+                    let slot = &mut regions[r];
+                    slot.positions.push(p as u32);
+                    slot.weights.push(wr);
+                    slot.points.push(point);
+                }
+            }
+        }
+        let landmark_weights = landmark_position
+            .iter()
+            .zip(&binding.scheme.landmarks)
+            .map(|(&p, l)| match p {
+                Some(p) => self.at(template, p, b, b_rest),
+                None => {
+                    let mut w = [0.0; 9];
+                    w[l.region.id() as usize] = 1.0;
+                    w
+                }
+            })
+            .collect();
+        Blend {
+            scheme: binding.scheme.name.to_string(),
+            bands: (band, rest_band),
+            regions,
+            landmark_weights,
+        }
+    }
+}
+
+/// The built-in template and its [`RegionWeights`], decoded and computed once per
+/// process and shared by every caller.
+pub fn default_prepared() -> Result<&'static (Template, RegionWeights), PackError> {
+    static PREPARED: OnceLock<Result<(Template, RegionWeights), PackError>> = OnceLock::new();
+    PREPARED
+        .get_or_init(|| {
+            let template = crate::template::default_template()?;
+            let weights = RegionWeights::compute(&template);
+            Ok((template, weights))
+        })
+        .as_ref()
+        .map_err(Clone::clone)
+}
+
+/// The rigid bodies of a template: the positions of each (rigid part kind, region).
+fn rigid_bodies(template: &Template) -> Vec<Vec<u32>> {
+    let mesh = &template.mesh;
+    let mut bodies: BTreeMap<(u8, u8), Vec<u32>> = BTreeMap::new();
+    for (part, kind) in mesh.parts.iter().zip(&template.part_kinds) {
+        if !kind.is_rigid() {
+            continue;
+        }
+        for t in part.triangles.clone() {
+            for v in mesh.triangles[t] {
+                let p = mesh.vertex_position[v as usize];
+                bodies
+                    .entry((*kind as u8, template.regions[p as usize].id()))
+                    .or_default()
+                    .push(p);
+            }
+        }
+    }
+    bodies
+        .into_values()
+        .map(|mut body| {
+            body.sort_unstable();
+            body.dedup();
+            body
+        })
+        .collect()
 }
 
 /// ψ(t) = (1 − t)⁴₊ (4t + 1): 1 at 0, 0 from 1 on, C².
@@ -220,45 +417,47 @@ pub fn deform(
     let binding = template
         .scheme(scheme)
         .ok_or_else(|| DeformError::UnknownScheme(scheme.to_string()))?;
-    let (centres, values) = landmark_data(template, binding, displacements)?;
-    let regions: Vec<u8> = binding
-        .scheme
-        .landmarks
-        .iter()
-        .map(|l| l.region.id())
-        .collect();
-    // Mirror pairs leave the levels together, so symmetric edits stay symmetric.
-    let mirror: Vec<Option<usize>> = binding.scheme.landmarks.iter().map(|l| l.mirror).collect();
+    if weights.on_skin.len() != template.mesh.positions.len() {
+        return Err(DeformError::WeightsMismatch {
+            weights: weights.on_skin.len(),
+            positions: template.mesh.positions.len(),
+        });
+    }
+    let (centres, values) = landmark_data(template, weights.size, binding, displacements)?;
     let positions = &template.mesh.positions;
 
     let (field, levels) = match config.method {
         Method::Global => {
-            let (lo, hi) = template
-                .mesh
-                .bounds()
-                .unwrap_or((Point3::origin(), Point3::origin()));
             let kernel = Kernel::Exponential {
-                scale: config.pighin_scale * (hi.y - lo.y).max(1e-3),
+                scale: config.pighin_scale * weights.height,
             };
             let f = pighin::fit(&centres, &values, kernel, Polynomial::Affine)?;
             (f.eval_many(positions), None)
         }
         Method::Multilevel => {
-            let levels = thin_mirrored(&centres, &regions, &mirror, &config.thinning)?;
+            let levels = weights.levels(binding, &centres, &config.thinning)?;
             let f = fit_multilevel(&centres, &values, &levels, &config.multilevel)?;
-            (f.eval_many(positions), Some(levels))
+            (f.eval_many(positions), Some(Levels::clone(&levels)))
         }
         Method::Regionwise => {
-            let levels = thin_mirrored(&centres, &regions, &mirror, &config.thinning)?;
-            let field = regionwise(
-                template, weights, binding, &centres, &values, &levels, config,
+            let levels = weights.levels(binding, &centres, &config.thinning)?;
+            let blend = weights.blend(template, binding, (config.band, config.rest_band));
+            let mut field = vec![Vector3::zeros(); positions.len()];
+            regionwise(
+                &blend,
+                weights.face_width,
+                &centres,
+                &values,
+                &levels,
+                config,
+                &mut field,
             )?;
-            (field, Some(levels))
+            (field, Some(Levels::clone(&levels)))
         }
     };
 
     let mut out: Vec<Point3<f64>> = positions.iter().zip(&field).map(|(p, d)| p + d).collect();
-    move_rigid_parts(template, &field, &mut out);
+    move_rigid_parts(template, &weights.rigid_bodies, &field, &mut out);
     let residuals = centres
         .iter()
         .zip(&values)
@@ -298,6 +497,7 @@ type LandmarkData = (Vec<Point3<f64>>, Vec<Vector3<f64>>);
 /// (unnamed landmarks get zero), after validating the named ones.
 fn landmark_data(
     template: &Template,
+    size: f64,
     binding: &SchemeBinding,
     displacements: &[(&str, Vector3<f64>)],
 ) -> Result<LandmarkData, DeformError> {
@@ -308,10 +508,6 @@ fn landmark_data(
         .map(|b| template.surface_point(b.point))
         .collect();
     let mut values = vec![Vector3::zeros(); centres.len()];
-    let size = template
-        .mesh
-        .bounds()
-        .map_or(1.0, |(lo, hi)| (hi - lo).norm());
     for &(name, d) in displacements {
         let i = scheme
             .index_of(name)
@@ -334,26 +530,16 @@ fn landmark_data(
         values[i] = d;
     }
     // Two landmarks landing (nearly) on one point would fold the surface between them.
+    // Schemes have tens of landmarks: the pairwise test is cheaper than any index.
     let targets: Vec<Point3<f64>> = centres.iter().zip(&values).map(|(c, d)| c + d).collect();
-    let mut cells: HashMap<[i64; 3], usize> = HashMap::new();
-    let cell = 1e-4;
+    const SAME_POINT: f64 = 1e-4;
     for (i, t) in targets.iter().enumerate() {
-        let key = [t.x, t.y, t.z].map(|c| (c / cell).floor() as i64);
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    if let Some(&j) = cells.get(&[key[0] + dx, key[1] + dy, key[2] + dz])
-                        && (targets[j] - t).norm() < cell
-                    {
-                        return Err(DeformError::DuplicateTargets {
-                            a: scheme.landmarks[j].name.clone(),
-                            b: scheme.landmarks[i].name.clone(),
-                        });
-                    }
-                }
-            }
+        if let Some(j) = (0..i).find(|&j| (targets[j] - t).norm() < SAME_POINT) {
+            return Err(DeformError::DuplicateTargets {
+                a: scheme.landmarks[j].name.clone(),
+                b: scheme.landmarks[i].name.clone(),
+            });
         }
-        cells.insert(key, i);
     }
     Ok((centres, values))
 }
@@ -362,85 +548,63 @@ fn landmark_data(
 /// region r's band, `Rest` carrying no data. Exact at every landmark because each s_r
 /// interpolates all landmarks where w_r > 0 and the weights sum to 1.
 fn regionwise(
-    template: &Template,
-    weights: &RegionWeights,
-    binding: &SchemeBinding,
+    blend: &Blend,
+    face_width: f64,
     centres: &[Point3<f64>],
     values: &[Vector3<f64>],
     levels: &Levels,
     config: &DeformConfig,
-) -> Result<Vec<Vector3<f64>>, DeformError> {
-    let positions = &template.mesh.positions;
-    let b = config.band * weights.face_width;
-    let landmark_position: Vec<Option<usize>> = binding
-        .bindings
-        .iter()
-        .map(|bd| match bd.point {
-            SurfacePoint::Vertex(p) => Some(p as usize),
-            _ => None,
-        })
-        .collect();
-    // Rest's band ends before the nearest landmark, so w_rest = 0 at every landmark.
-    let min_rest = landmark_position
-        .iter()
-        .flatten()
-        .map(|&p| weights.distance[0][p])
-        .fold(f64::INFINITY, f64::min);
-    let b_rest = b.min(0.99 * min_rest).max(1e-6);
-
-    let w: Vec<[f64; 9]> = (0..positions.len())
-        .map(|p| weights.at(template, p, b, b_rest))
-        .collect();
-    let landmark_weight = |i: usize, r: usize| -> f64 {
-        match landmark_position[i] {
-            Some(p) => w[p][r],
-            None => (binding.scheme.landmarks[i].region.id() as usize == r) as u8 as f64,
-        }
+    field: &mut [Vector3<f64>],
+) -> Result<(), DeformError> {
+    // Pure CSRBF (no level-0 affine) with bounded supports, so each region's
+    // interpolant fades out near the region instead of extrapolating.
+    let local = MultilevelConfig {
+        level0_affine: false,
+        max_support: Some(config.region_support * face_width),
+        ..config.multilevel
     };
-
-    let mut field = vec![Vector3::zeros(); positions.len()];
-    #[allow(clippy::needless_range_loop)] // r is a region id, used across several tables
-    for r in 1..9 {
+    let mut delta = Vec::new();
+    for (r, slot) in blend.regions.iter().enumerate().skip(1) {
         let members: Vec<usize> = (0..centres.len())
-            .filter(|&i| landmark_weight(i, r) > 0.0)
+            .filter(|&i| blend.landmark_weights[i][r] > 0.0)
             .collect();
-        let affected: Vec<usize> = (0..positions.len()).filter(|&p| w[p][r] > 0.0).collect();
-        if members.is_empty() || affected.is_empty() {
+        if members.is_empty()
+            || slot.positions.is_empty()
+            || members.iter().all(|&i| values[i] == Vector3::zeros())
+        {
             continue;
         }
         let local_centres: Vec<Point3<f64>> = members.iter().map(|&i| centres[i]).collect();
         let local_values: Vec<Vector3<f64>> = members.iter().map(|&i| values[i]).collect();
-        if local_values.iter().all(|v| *v == Vector3::zeros()) {
-            continue;
-        }
         let local_levels = restrict_levels(levels, &members);
-        // Pure CSRBF (no level-0 affine) with bounded supports, so each region's
-        // interpolant fades out near the region instead of extrapolating.
-        let local = MultilevelConfig {
-            level0_affine: false,
-            max_support: Some(config.region_support * weights.face_width),
-            ..config.multilevel
-        };
         let s = fit_multilevel(&local_centres, &local_values, &local_levels, &local)?;
-        let points: Vec<Point3<f64>> = affected.iter().map(|&p| positions[p]).collect();
-        for (&p, d) in affected.iter().zip(s.eval_many(&points)) {
-            field[p] += w[p][r] * d;
+        delta.clear();
+        delta.resize(slot.points.len(), Vector3::zeros());
+        s.add_to(&slot.points, &mut delta);
+
+        for ((&p, &w), d) in slot.positions.iter().zip(&slot.weights).zip(&delta) {
+            field[p as usize] += w * d;
         }
     }
-    Ok(field)
+    Ok(())
 }
 
 /// The levels of `levels` restricted to `members` (renumbered to positions in
 /// `members`), dropping empty levels.
 fn restrict_levels(levels: &Levels, members: &[usize]) -> Levels {
-    let index: HashMap<usize, usize> = members.iter().enumerate().map(|(k, &i)| (i, k)).collect();
+    let n = members.last().map_or(0, |&i| i + 1);
+    let mut index = vec![usize::MAX; n];
+    for (k, &i) in members.iter().enumerate() {
+        index[i] = k;
+    }
     let mut out: Vec<Vec<usize>> = levels
         .levels
         .iter()
         .map(|level| {
             level
                 .iter()
-                .filter_map(|i| index.get(i).copied())
+                .filter(|&&i| i < n && index[i] != usize::MAX)
+                .map(|&i| index[i])
                 .collect::<Vec<_>>()
         })
         .filter(|l: &Vec<usize>| !l.is_empty())
@@ -453,31 +617,22 @@ fn restrict_levels(levels: &Levels, members: &[usize]) -> Levels {
 }
 
 /// Rigid parts (eyeballs, teeth) translate as one body per (part kind, region) by the
-/// field at their centroid, so they neither stretch nor shear (SPEC §4.4).
-fn move_rigid_parts(template: &Template, field: &[Vector3<f64>], out: &mut [Point3<f64>]) {
-    let mesh = &template.mesh;
-    let mut bodies: HashMap<(u8, u8), Vec<usize>> = HashMap::new();
-    for (part, kind) in mesh.parts.iter().zip(&template.part_kinds) {
-        if !kind.is_rigid() {
-            continue;
-        }
-        for t in part.triangles.clone() {
-            for v in mesh.triangles[t] {
-                let p = mesh.vertex_position[v as usize] as usize;
-                bodies
-                    .entry((*kind as u8, template.regions[p].id()))
-                    .or_default()
-                    .push(p);
-            }
-        }
-    }
-    for mut body in bodies.into_values() {
-        body.sort_unstable();
-        body.dedup();
+/// mean field over the body, so they neither stretch nor shear (SPEC §4.4).
+fn move_rigid_parts(
+    template: &Template,
+    bodies: &[Vec<u32>],
+    field: &[Vector3<f64>],
+    out: &mut [Point3<f64>],
+) {
+    for body in bodies {
         let n = body.len() as f64;
-        let shift = body.iter().map(|&p| field[p]).sum::<Vector3<f64>>() / n;
-        for p in body {
-            out[p] = mesh.positions[p] + shift;
+        let shift = body
+            .iter()
+            .map(|&p| field[p as usize])
+            .sum::<Vector3<f64>>()
+            / n;
+        for &p in body {
+            out[p as usize] = template.mesh.positions[p as usize] + shift;
         }
     }
 }

@@ -150,10 +150,26 @@ fn mirror_symmetric_input_gives_mirror_symmetric_output() {
 }
 
 /// The paper's motivation: moving only the nose must not move the forehead or the neck.
+/// Measured over the forehead and the neck and scalp: `Rest` skin 3 cm or more from
+/// every nose landmark (the nostrils' inside is `Rest` too, and it should follow the
+/// nose).
 #[test]
 fn moving_the_nose_leaves_forehead_and_rest_in_place() {
     let (t, w) = fixture();
     let s = t.scheme("facefit48").unwrap();
+    let nose_points: Vec<Point3<f64>> = (0..s.scheme.landmarks.len())
+        .filter(|&i| s.scheme.landmarks[i].region == Region::Nose)
+        .map(|i| t.mesh.positions[vertex(t, "facefit48", i)])
+        .collect();
+    let measured: Vec<usize> = (0..t.mesh.positions.len())
+        .filter(|&p| match t.regions[p] {
+            Region::Forehead => true,
+            Region::Rest => nose_points
+                .iter()
+                .all(|n| (t.mesh.positions[p] - n).norm() >= 0.03),
+            _ => false,
+        })
+        .collect();
     let nose: Vec<(&str, Vector3<f64>)> = s
         .scheme
         .landmarks
@@ -166,14 +182,9 @@ fn moving_the_nose_leaves_forehead_and_rest_in_place() {
         let out = deform(t, w, "facefit48", &nose, &config(method))
             .unwrap()
             .positions;
-        let worst = t
-            .mesh
-            .positions
+        let worst = measured
             .iter()
-            .zip(&out)
-            .zip(&t.regions)
-            .filter(|(_, r)| matches!(r, Region::Forehead | Region::Rest))
-            .map(|((a, b), _)| (a - b).norm())
+            .map(|&p| (out[p] - t.mesh.positions[p]).norm())
             .fold(0.0, f64::max);
         eprintln!(
             "locality: {} moves forehead/rest by at most {:.3} mm ({:.2}% of 5 mm)",
@@ -191,7 +202,7 @@ fn moving_the_nose_leaves_forehead_and_rest_in_place() {
     );
 }
 
-/// ICT identity heads (1σ) as ground truth: their landmarks (after removing the best
+/// ICT identity heads (1σ and 3σ) as ground truth: their landmarks (after removing the best
 /// translation and scale) drive the deformation; count inverted triangles and measure the surface
 /// error on the face.
 #[test]
@@ -205,10 +216,10 @@ fn identity_heads_deform_without_fold_overs() {
         .filter(|&p| t.regions[p] != Region::Rest)
         .collect();
     let mut regionwise_inverted = Vec::new();
-    for k in [0usize, 1, 2] {
+    // Six identities at one and at three standard deviations: a realistic spread of
+    // heads and its extremes.
+    for (k, gain) in (0..6usize).flat_map(|k| [(k, 1.0), (k, 3.0)]) {
         let delta = ids.decode(k);
-        // Identity coefficients of one standard deviation: a realistic spread of heads.
-        let gain = 1.0;
         let truth: Vec<Point3<f64>> = t
             .mesh
             .positions

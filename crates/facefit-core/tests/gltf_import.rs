@@ -62,7 +62,7 @@ impl Doc {
 
     /// Appends a 4-byte aligned buffer view.
     fn view(&mut self, bytes: &[u8], stride: Option<usize>) -> usize {
-        while self.bin.len() % 4 != 0 {
+        while !self.bin.len().is_multiple_of(4) {
             self.bin.push(0);
         }
         let mut view =

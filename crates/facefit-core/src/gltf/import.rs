@@ -1082,7 +1082,7 @@ impl<'l> Builder<'l> {
             Some(_) => document.read_indices(source)?,
             None => (0..vertex_count as u32).collect(),
         };
-        if matches!(topology, Topology::List) && indices.len() % 3 != 0 {
+        if matches!(topology, Topology::List) && !indices.len().is_multiple_of(3) {
             return Err(syntax(
                 source.path(".count"),
                 format!("{} triangle indices is not a multiple of 3", indices.len()),

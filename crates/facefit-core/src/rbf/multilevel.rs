@@ -254,6 +254,11 @@ impl Multilevel {
         out
     }
 
+    /// out[j] += s(points[j]), without allocating.
+    pub fn add_to(&self, points: &[Point3<f64>], out: &mut [Vector3<f64>]) {
+        self.evaluator.add_to(points, out);
+    }
+
     /// The level-0 affine part (M, t), caller units; zero in paper mode.
     pub fn affine(&self) -> (Matrix3<f64>, Vector3<f64>) {
         self.affine
