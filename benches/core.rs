@@ -89,6 +89,77 @@ fn benches(c: &mut Criterion) {
     c.bench_function("import/glb_template", |b| {
         b.iter(|| facefit_core::gltf::import_gltf(black_box(&glb), &limits).unwrap())
     });
+
+    for scheme in ["facefit48", "ibug68"] {
+        let views = camera_problem(&t, scheme);
+        let config = facefit_core::multiview::SolveConfig::default();
+        c.bench_function(&format!("multiview/solve_5_views_{scheme}"), |b| {
+            b.iter(|| {
+                facefit_core::multiview::solve(&t, scheme, black_box(&views), &config).unwrap()
+            })
+        });
+        let model = facefit_core::multiview::ShapeModel::default_for(scheme).unwrap();
+        c.bench_function(
+            &format!("multiview/solve_5_views_{scheme}_shape_model"),
+            |b| {
+                b.iter(|| {
+                    facefit_core::multiview::solve_with_model(
+                        &t,
+                        scheme,
+                        black_box(&views),
+                        &config,
+                        Some(model),
+                    )
+                    .unwrap()
+                })
+            },
+        );
+    }
+}
+
+/// Five views of the template's landmarks (those facing each camera), with a fixed
+/// pseudo-random 1 px perturbation: the camera solve's input at full size.
+fn camera_problem(
+    t: &template::Template,
+    scheme: &str,
+) -> Vec<facefit_core::multiview::ViewObservations> {
+    use facefit_core::camera::Camera;
+    use facefit_core::landmarks::View;
+    let landmarks = t.landmark_positions(scheme).unwrap();
+    View::ALL
+        .into_iter()
+        .enumerate()
+        .map(|(k, view)| {
+            let cam = Camera::orbit(
+                view.nominal_yaw_deg() + 2.0,
+                3.0,
+                0.6,
+                1900.0,
+                [800.0, 600.0],
+            );
+            let landmarks = landmarks
+                .iter()
+                .enumerate()
+                .filter(|(_, (_, p))| (cam.centre() - p).dot(&p.coords) > 0.0)
+                .map(|(i, (name, p))| {
+                    let q = cam.project(p).unwrap();
+                    let a = (i * 7 + k * 13) as f64;
+                    (
+                        name.to_string(),
+                        nalgebra::Point2::new(q.x + a.sin(), q.y + a.cos()),
+                    )
+                })
+                .collect();
+            facefit_core::multiview::ViewObservations {
+                view,
+                width: 1600,
+                height: 1200,
+                focal_px: Some(1900.0),
+                yaw_hint_deg: None,
+                landmarks,
+            }
+        })
+        .collect()
 }
 
 criterion_group! {

@@ -7,12 +7,16 @@
 //! JSON wire types and HTTP.
 
 pub mod ase;
+pub mod camera;
 pub mod deform;
 pub mod error;
 pub mod gltf;
 pub mod landmarks;
 pub mod mesh;
+pub mod multiview;
 pub mod obj;
+pub mod photo;
+pub mod raster;
 pub mod rbf;
 pub mod regions;
 pub mod template;

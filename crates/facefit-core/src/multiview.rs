@@ -1,0 +1,1332 @@
+//! Multi-view camera recovery and joint 3D landmark reconstruction (SPEC §5; paper §4.2
+//! steps 1–4, with the paper's manual adjust-until-it-matches loop replaced by a joint
+//! least-squares solve).
+//!
+//! 1. Each view is resected from the template's landmarks (normalised DLT, Gold Standard
+//!    affine camera, nominal pose from the view's yaw; each refined, the best kept).
+//! 2. Landmarks seen in two or more views are triangulated; others start at the template.
+//! 3. Bundle adjustment over every camera (pose, focal length) and every observed 3D
+//!    landmark: Huber-robust reprojection error, a prior pulling each landmark toward the
+//!    template (σ_g = 5% of face width: it keeps profile-only landmarks well posed and
+//!    fixes the gauge), an optional left/right symmetry prior and a focal-length prior;
+//!    Levenberg–Marquardt on the normal equations with the landmark blocks eliminated
+//!    (Schur complement), so a step costs a 35×35 solve whatever the landmark count.
+//! 4. Observations beyond 4σ of the robust noise estimate are reported and dropped, views
+//!    with a reprojection RMS above 4 px are rejected, and the solve repeats.
+//!
+//! The gauge. Photos fix a head only up to a similarity (rotation, translation, scale);
+//! the template prior picks the one that puts the landmarks closest to the template's, so
+//! the reconstruction lives in the template's frame at the template's scale. The
+//! "similarity of the template" of SPEC §5.3 is then not a free unknown (it would be the
+//! gauge itself); it is reported afterwards as the least-squares similarity from the
+//! template's landmarks to the reconstructed ones (Umeyama), and the deformation uses
+//! the residual shape differences.
+//!
+//! Warnings are data: a dropped, doubtful or rejected input is named in
+//! [`Reconstruction::warnings`]; only input that leaves nothing to solve is an error.
+
+use std::fmt;
+
+use std::sync::OnceLock;
+
+use nalgebra::{DMatrix, DVector, Matrix3, Point2, Point3, Rotation3, SMatrix, Vector3};
+
+use crate::camera::{
+    self, Camera, RefineOptions, apply_increment, huber_cost, huber_weight, observation_jacobian,
+};
+use crate::landmarks::View;
+use crate::template::{SurfacePoint, Template};
+
+/// The landmarks marked on one photo.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewObservations {
+    pub view: View,
+    /// Image size, pixels (after EXIF orientation).
+    pub width: u32,
+    pub height: u32,
+    /// Focal length in pixels when the photo says (EXIF), else estimated.
+    pub focal_px: Option<f64>,
+    /// The camera's yaw if the client knows it better than the view name, degrees.
+    pub yaw_hint_deg: Option<f64>,
+    /// Landmark name → pixel (x right, y down, pixel centres at +0.5).
+    pub landmarks: Vec<(String, Point2<f64>)>,
+}
+
+/// Parameters of the solve (defaults: SPEC §5.3).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SolveConfig {
+    /// Expected landmark noise, pixels (σ_px).
+    pub sigma_px: f64,
+    /// Huber threshold in units of σ_px.
+    pub huber: f64,
+    /// σ_g of the template prior as a fraction of face width.
+    pub prior_sigma: f64,
+    /// Weight of the left/right symmetry prior (0: off).
+    pub symmetry_weight: f64,
+    /// One focal length for every view (the photos come from one camera and zoom).
+    pub shared_focal: bool,
+    /// σ of ln f around the EXIF focal length (the lens' own value: ±0.5%), and around
+    /// the default guess without one. With little perspective in a face, focal length
+    /// and distance trade off, so the camera distance is only as good as this.
+    pub focal_sigma_exif: f64,
+    pub focal_sigma_guess: f64,
+    /// A view whose reprojection RMS exceeds this (pixels) is rejected.
+    pub reject_rms_px: f64,
+    /// Observations beyond this many robust σ are outliers.
+    pub outlier_sigmas: f64,
+    /// Silhouette landmarks (ibug68 jaw contour) are used only in views whose nominal
+    /// yaw is at most this (degrees); elsewhere they slide over the surface.
+    pub silhouette_max_yaw_deg: f64,
+    pub max_iterations: usize,
+}
+
+impl Default for SolveConfig {
+    fn default() -> Self {
+        SolveConfig {
+            sigma_px: 1.5,
+            huber: 3.0,
+            prior_sigma: 0.05,
+            symmetry_weight: 0.0,
+            shared_focal: false,
+            focal_sigma_exif: 0.005,
+            focal_sigma_guess: 1.0,
+            reject_rms_px: 4.0,
+            outlier_sigmas: 4.0,
+            silhouette_max_yaw_deg: 15.0,
+            max_iterations: 100,
+        }
+    }
+}
+
+/// The recovered camera of one view and how well it explains its landmarks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecoveredView {
+    pub view: View,
+    pub camera: Camera,
+    /// Reprojection RMS over the observations used, pixels.
+    pub rms_px: f64,
+    /// Per landmark used (scheme index): reprojection error, pixels.
+    pub residuals: Vec<(usize, f64)>,
+    /// Landmarks dropped as outliers, with their error before dropping (pixels).
+    pub outliers: Vec<(usize, f64)>,
+}
+
+/// A similarity x ↦ s R x + t.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Similarity {
+    pub scale: f64,
+    pub rotation: Rotation3<f64>,
+    pub translation: Vector3<f64>,
+}
+
+impl Similarity {
+    pub fn apply(&self, p: &Point3<f64>) -> Point3<f64> {
+        Point3::from(self.scale * (self.rotation * p.coords) + self.translation)
+    }
+
+    /// The least-squares similarity taking `from` onto `to` (Umeyama 1991).
+    pub fn fit(from: &[Point3<f64>], to: &[Point3<f64>]) -> Option<Similarity> {
+        let n = from.len();
+        if n < 3 || to.len() != n {
+            return None;
+        }
+        let mf = from.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n as f64;
+        let mt = to.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n as f64;
+        let mut cov = Matrix3::zeros();
+        let mut var = 0.0;
+        for (a, b) in from.iter().zip(to) {
+            cov += (b.coords - mt) * (a.coords - mf).transpose();
+            var += (a.coords - mf).norm_squared();
+        }
+        let svd = cov.svd(true, true);
+        let (u, vt) = (svd.u?, svd.v_t?);
+        let mut d = Matrix3::identity();
+        if (u * vt).determinant() < 0.0 {
+            d[(2, 2)] = -1.0;
+        }
+        let r = u * d * vt;
+        let scale = (svd.singular_values.component_mul(&d.diagonal())).sum() / var.max(1e-300);
+        let rotation = Rotation3::from_matrix_unchecked(r);
+        Some(Similarity {
+            scale,
+            rotation,
+            translation: mt - scale * (rotation * mf),
+        })
+    }
+}
+
+/// A statistical shape prior over a scheme's landmarks: X = X⁰ + B α + e with
+/// α ~ N(0, I) (identity coefficients in standard deviations) and e ~ N(0, σ_r² I) (what
+/// the model does not explain). Built from the template's identity shapes; with it the
+/// landmarks move together as faces do, which pins the structure far better than
+/// independent priors when a landmark is seen in one or two views (SPEC §5.3's σ_g prior
+/// is the model-free fallback).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ShapeModel {
+    scheme: String,
+    /// 3n × K: column k is identity k's displacement of every landmark (x, y, z per
+    /// landmark, in scheme order).
+    basis: DMatrix<f64>,
+    /// σ_r, metres.
+    pub residual_sigma: f64,
+}
+
+impl ShapeModel {
+    /// The model of `scheme` from a set of identity shapes of `template` (one
+    /// displacement per template position and shape, one standard deviation each).
+    pub fn from_shapes(
+        template: &Template,
+        scheme: &str,
+        shapes: &crate::template::ShapeSet<'_>,
+        residual_sigma: f64,
+    ) -> Option<ShapeModel> {
+        let binding = template.scheme(scheme)?;
+        let n = binding.bindings.len();
+        let mut basis = DMatrix::<f64>::zeros(3 * n, shapes.len());
+        for k in 0..shapes.len() {
+            let delta = shapes.decode(k);
+            for (i, b) in binding.bindings.iter().enumerate() {
+                let d = match b.point {
+                    SurfacePoint::Vertex(p) => delta[p as usize].cast::<f64>(),
+                    SurfacePoint::Barycentric { triangle, weights } => {
+                        let tri = template.mesh.triangles[triangle as usize];
+                        tri.iter()
+                            .zip(weights)
+                            .map(|(&v, w)| {
+                                let p = template.mesh.vertex_position[v as usize] as usize;
+                                delta[p].cast::<f64>() * f64::from(w)
+                            })
+                            .sum()
+                    }
+                };
+                for a in 0..3 {
+                    basis[(3 * i + a, k)] = d[a];
+                }
+            }
+        }
+        Some(ShapeModel {
+            scheme: scheme.to_string(),
+            basis,
+            residual_sigma,
+        })
+    }
+
+    /// The built-in template's model of `scheme` (its ICT identity shapes, σ_r = 1.5 mm),
+    /// built once per process and scheme.
+    pub fn default_for(scheme: &str) -> Option<&'static ShapeModel> {
+        static MODELS: OnceLock<Vec<ShapeModel>> = OnceLock::new();
+        MODELS
+            .get_or_init(|| {
+                let Ok((template, _)) = crate::deform::default_prepared() else {
+                    return Vec::new();
+                };
+                let Ok(lib) = crate::template::default_shapes(template) else {
+                    return Vec::new();
+                };
+                let Some(ids) = lib.set("identities") else {
+                    return Vec::new();
+                };
+                template
+                    .schemes
+                    .iter()
+                    .filter_map(|s| ShapeModel::from_shapes(template, s.scheme.name, ids, 0.0015))
+                    .collect()
+            })
+            .iter()
+            .find(|m| m.scheme == scheme)
+    }
+
+    /// Prior precision over the landmarks `set` (the marginal: Σ_oo⁻¹ with
+    /// Σ = B Bᵀ + σ_r² I, by the Woodbury identity).
+    fn precision(&self, set: &[usize]) -> DMatrix<f64> {
+        let bo = self.rows(set);
+        let k = bo.ncols();
+        let s2 = self.residual_sigma * self.residual_sigma;
+        let inner = DMatrix::<f64>::identity(k, k) * s2 + bo.transpose() * &bo;
+        let inner_inv = inner
+            .cholesky()
+            .map(|c| c.inverse())
+            .unwrap_or_else(|| DMatrix::identity(k, k) / s2);
+        (DMatrix::<f64>::identity(3 * set.len(), 3 * set.len()) - &bo * inner_inv * bo.transpose())
+            / s2
+    }
+
+    fn rows(&self, set: &[usize]) -> DMatrix<f64> {
+        let k = self.basis.ncols();
+        DMatrix::from_fn(3 * set.len(), k, |r, c| {
+            self.basis[(3 * set[r / 3] + r % 3, c)]
+        })
+    }
+
+    /// The conditional mean of landmarks `unseen` given the offsets `d_seen` (stacked
+    /// x, y, z) of landmarks `seen` from the template: Σ_uo Σ_oo⁻¹ d.
+    fn predict(&self, seen: &[usize], d_seen: &DVector<f64>, unseen: &[usize]) -> DVector<f64> {
+        let bo = self.rows(seen);
+        let bu = self.rows(unseen);
+        bu * (bo.transpose() * (self.precision(seen) * d_seen))
+    }
+}
+
+/// The result of a solve.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reconstruction {
+    /// The views used, in input order.
+    pub views: Vec<RecoveredView>,
+    /// Every landmark of the scheme, template frame (see the module notes on the gauge).
+    pub points: Vec<Point3<f64>>,
+    /// How many used views observed each landmark (0: it is the template's point).
+    pub observed: Vec<usize>,
+    /// Least-squares similarity from the template's landmarks onto `points` (observed
+    /// landmarks only).
+    pub similarity: Similarity,
+    pub warnings: Vec<SolveWarning>,
+    /// Levenberg–Marquardt iterations, all rounds.
+    pub iterations: usize,
+}
+
+/// Something the solve dropped or doubts; the rest of the result stands.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SolveWarning {
+    LandmarkOutsideImage {
+        view: View,
+        name: String,
+    },
+    SilhouetteDropped {
+        view: View,
+        count: usize,
+    },
+    Outlier {
+        view: View,
+        name: String,
+        error_px: f64,
+    },
+    ViewSwapped {
+        view: View,
+        looks_like: View,
+        yaw_deg: f64,
+    },
+    YawFarFromNominal {
+        view: View,
+        yaw_deg: f64,
+        nominal_deg: f64,
+    },
+    ViewRejected {
+        view: View,
+        reason: String,
+    },
+}
+
+impl fmt::Display for SolveWarning {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            SolveWarning::LandmarkOutsideImage { view, name } => write!(
+                f,
+                "view {}: landmark {name} lies outside the image and was ignored",
+                view.name()
+            ),
+            SolveWarning::SilhouetteDropped { view, count } => write!(
+                f,
+                "view {}: {count} jaw-contour (silhouette) landmarks are not fixed surface \
+                 points in this view and were ignored",
+                view.name()
+            ),
+            SolveWarning::Outlier {
+                view,
+                name,
+                error_px,
+            } => write!(
+                f,
+                "view {}: landmark {name} is {error_px:.1} px from where the other views put \
+                 it and was ignored",
+                view.name()
+            ),
+            SolveWarning::ViewSwapped {
+                view,
+                looks_like,
+                yaw_deg,
+            } => write!(
+                f,
+                "view {} looks like {} (camera yaw {yaw_deg:.0}°): are the photos swapped?",
+                view.name(),
+                looks_like.name()
+            ),
+            SolveWarning::YawFarFromNominal {
+                view,
+                yaw_deg,
+                nominal_deg,
+            } => write!(
+                f,
+                "view {}: camera yaw {yaw_deg:.0}° is far from the nominal {nominal_deg:.0}°",
+                view.name()
+            ),
+            SolveWarning::ViewRejected { view, reason } => {
+                write!(f, "view {} was not used: {reason}", view.name())
+            }
+        }
+    }
+}
+
+/// Input that leaves nothing to solve.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SolveError {
+    #[error("the template has no landmark scheme {0:?}")]
+    UnknownScheme(String),
+    #[error("view {view}: landmark {name:?} is not in scheme {scheme}")]
+    UnknownLandmark {
+        view: &'static str,
+        scheme: String,
+        name: String,
+    },
+    #[error("view {view}: landmark {name} is given twice")]
+    DuplicateLandmark { view: &'static str, name: String },
+    #[error("view {view}: landmark {name} has a non-finite coordinate")]
+    NonFinite { view: &'static str, name: String },
+    #[error("view {0} is given twice")]
+    DuplicateView(&'static str),
+    #[error("view {view}: image size {width}×{height} is not usable")]
+    BadImageSize {
+        view: &'static str,
+        width: u32,
+        height: u32,
+    },
+    #[error("no usable view: {0}")]
+    NoUsableViews(String),
+}
+
+/// Minimum landmarks for a view to be resected.
+const MIN_LANDMARKS: usize = 6;
+
+/// One view during the solve.
+#[derive(Debug, Clone)]
+struct WorkView {
+    view: View,
+    index: usize,
+    camera: Camera,
+    focal0: f64,
+    focal_sigma: f64,
+    /// (landmark, pixel).
+    obs: Vec<(usize, Point2<f64>)>,
+    outliers: Vec<(usize, f64)>,
+}
+
+/// Recovers the cameras of `views` and the 3D landmarks of `scheme` on `template`, with
+/// independent per-landmark priors toward the template (σ_g).
+pub fn solve(
+    template: &Template,
+    scheme: &str,
+    views: &[ViewObservations],
+    config: &SolveConfig,
+) -> Result<Reconstruction, SolveError> {
+    solve_with_model(template, scheme, views, config, None)
+}
+
+/// [`solve`] with a statistical shape prior (for the built-in template:
+/// [`ShapeModel::default_for`]); landmarks no view sees are then predicted from those
+/// seen, instead of staying at the template's.
+pub fn solve_with_model(
+    template: &Template,
+    scheme: &str,
+    views: &[ViewObservations],
+    config: &SolveConfig,
+    model: Option<&ShapeModel>,
+) -> Result<Reconstruction, SolveError> {
+    let model = model.filter(|m| {
+        m.scheme == scheme
+            && template
+                .scheme(scheme)
+                .is_some_and(|b| 3 * b.bindings.len() == m.basis.nrows())
+    });
+    let binding = template
+        .scheme(scheme)
+        .ok_or_else(|| SolveError::UnknownScheme(scheme.to_string()))?;
+    let landmarks = &binding.scheme.landmarks;
+    let prior: Vec<Point3<f64>> = binding
+        .bindings
+        .iter()
+        .map(|b| template.surface_point(b.point))
+        .collect();
+    let face_width = face_width(&prior, landmarks);
+    let mut warnings = Vec::new();
+    let mut rejected = Vec::new();
+
+    let mut work: Vec<WorkView> = Vec::new();
+    for (index, v) in views.iter().enumerate() {
+        let name = v.view.name();
+        if views[..index].iter().any(|w| w.view == v.view) {
+            return Err(SolveError::DuplicateView(name));
+        }
+        if v.width == 0 || v.height == 0 || v.width > 100_000 || v.height > 100_000 {
+            return Err(SolveError::BadImageSize {
+                view: name,
+                width: v.width,
+                height: v.height,
+            });
+        }
+        let mut obs: Vec<(usize, Point2<f64>)> = Vec::with_capacity(v.landmarks.len());
+        let mut silhouettes = 0;
+        let nominal = v.yaw_hint_deg.unwrap_or(v.view.nominal_yaw_deg());
+        for (lname, p) in &v.landmarks {
+            let i = binding
+                .scheme
+                .index_of(lname)
+                .ok_or_else(|| SolveError::UnknownLandmark {
+                    view: name,
+                    scheme: scheme.to_string(),
+                    name: lname.clone(),
+                })?;
+            if !(p.x.is_finite() && p.y.is_finite()) {
+                return Err(SolveError::NonFinite {
+                    view: name,
+                    name: lname.clone(),
+                });
+            }
+            if obs.iter().any(|&(j, _)| j == i) {
+                return Err(SolveError::DuplicateLandmark {
+                    view: name,
+                    name: lname.clone(),
+                });
+            }
+            if p.x < 0.0 || p.y < 0.0 || p.x > f64::from(v.width) || p.y > f64::from(v.height) {
+                warnings.push(SolveWarning::LandmarkOutsideImage {
+                    view: v.view,
+                    name: lname.clone(),
+                });
+                continue;
+            }
+            if landmarks[i].silhouette && nominal.abs() > config.silhouette_max_yaw_deg {
+                silhouettes += 1;
+                continue;
+            }
+            obs.push((i, *p));
+        }
+        if silhouettes > 0 {
+            warnings.push(SolveWarning::SilhouetteDropped {
+                view: v.view,
+                count: silhouettes,
+            });
+        }
+        if obs.len() < MIN_LANDMARKS {
+            rejected.push(format!(
+                "{}: {} usable landmarks, at least {MIN_LANDMARKS} needed",
+                name,
+                obs.len()
+            ));
+            warnings.push(SolveWarning::ViewRejected {
+                view: v.view,
+                reason: format!(
+                    "{} usable landmarks, at least {MIN_LANDMARKS} needed",
+                    obs.len()
+                ),
+            });
+            continue;
+        }
+        let principal = [f64::from(v.width) / 2.0, f64::from(v.height) / 2.0];
+        let (focal0, focal_sigma) = match v.focal_px {
+            Some(f) if f.is_finite() && f > 0.0 => (f, config.focal_sigma_exif),
+            _ => (camera::default_focal(v.width), config.focal_sigma_guess),
+        };
+        match initial_camera(&prior, &obs, principal, focal0, nominal) {
+            Some(cam) => work.push(WorkView {
+                view: v.view,
+                index,
+                camera: cam,
+                focal0,
+                focal_sigma,
+                obs,
+                outliers: Vec::new(),
+            }),
+            None => {
+                rejected.push(format!("{name}: no camera explains its landmarks"));
+                warnings.push(SolveWarning::ViewRejected {
+                    view: v.view,
+                    reason: "no camera explains its landmarks".into(),
+                });
+            }
+        }
+    }
+    if work.is_empty() {
+        return Err(SolveError::NoUsableViews(if rejected.is_empty() {
+            "no views given".into()
+        } else {
+            rejected.join("; ")
+        }));
+    }
+    for w in &work {
+        check_yaw(w, views[w.index].yaw_hint_deg, &mut warnings);
+    }
+
+    let n = prior.len();
+    let sigma_g = config.prior_sigma * face_width;
+    let mut points = triangulate(&work, &prior, n);
+    let mut iterations = 0;
+    // Rounds: solve, then drop outliers and reject bad views, until nothing changes.
+    for _round in 0..12 {
+        iterations += bundle_adjust(
+            &mut work,
+            &mut points,
+            &prior,
+            landmarks,
+            sigma_g,
+            config,
+            model,
+        );
+        let mut changed = false;
+        // Outliers against the robust noise level of all observations.
+        let errors: Vec<f64> = work
+            .iter()
+            .flat_map(|w| {
+                w.obs
+                    .iter()
+                    .map(|&(i, p)| pixel_error(&w.camera, &points[i], &p))
+            })
+            .collect();
+        let sigma = robust_sigma(&errors);
+        let threshold = (config.outlier_sigmas * sigma).max(config.sigma_px);
+        // One observation at a time, the worst first: a grossly wrong landmark drags
+        // its neighbours in other views past the threshold until it is gone.
+        let pts = &points;
+        let worst = work
+            .iter()
+            .enumerate()
+            .filter(|(_, w)| w.obs.len() > MIN_LANDMARKS)
+            .flat_map(|(k, w)| {
+                w.obs
+                    .iter()
+                    .enumerate()
+                    .map(move |(o, &(i, p))| (k, o, i, pixel_error(&w.camera, &pts[i], &p)))
+            })
+            .filter(|&(.., e)| e > threshold)
+            .max_by(|a, b| a.3.total_cmp(&b.3));
+        if let Some((k, o, i, e)) = worst {
+            let w = &mut work[k];
+            w.obs.remove(o);
+            w.outliers.push((i, e));
+            warnings.push(SolveWarning::Outlier {
+                view: w.view,
+                name: landmarks[i].name.clone(),
+                error_px: e,
+            });
+            changed = true;
+        }
+        // Views that still do not fit.
+        if !changed {
+            let worst = work
+                .iter()
+                .enumerate()
+                .map(|(k, w)| (k, view_rms(w, &points)))
+                .filter(|&(_, rms)| rms > config.reject_rms_px)
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            if let Some((k, rms)) = worst
+                && work.len() > 1
+            {
+                let w = work.remove(k);
+                warnings.push(SolveWarning::ViewRejected {
+                    view: w.view,
+                    reason: format!(
+                        "reprojection RMS {rms:.1} px exceeds {:.1} px",
+                        config.reject_rms_px
+                    ),
+                });
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+
+    let mut observed = vec![0usize; n];
+    for w in &work {
+        for &(i, _) in &w.obs {
+            observed[i] += 1;
+        }
+    }
+    let seen: Vec<usize> = (0..n).filter(|&i| observed[i] > 0).collect();
+    let unseen: Vec<usize> = (0..n).filter(|&i| observed[i] == 0).collect();
+    for &i in &unseen {
+        points[i] = prior[i];
+    }
+    if let Some(m) = model
+        && !seen.is_empty()
+        && !unseen.is_empty()
+    {
+        let d = DVector::from_fn(3 * seen.len(), |r, _| {
+            let i = seen[r / 3];
+            points[i][r % 3] - prior[i][r % 3]
+        });
+        let predicted = m.predict(&seen, &d, &unseen);
+        for (k, &i) in unseen.iter().enumerate() {
+            points[i] += Vector3::new(predicted[3 * k], predicted[3 * k + 1], predicted[3 * k + 2]);
+        }
+    }
+    let similarity = Similarity::fit(
+        &seen.iter().map(|&i| prior[i]).collect::<Vec<_>>(),
+        &seen.iter().map(|&i| points[i]).collect::<Vec<_>>(),
+    )
+    .unwrap_or(Similarity {
+        scale: 1.0,
+        rotation: Rotation3::identity(),
+        translation: Vector3::zeros(),
+    });
+    let views_out = work
+        .iter()
+        .map(|w| RecoveredView {
+            view: w.view,
+            camera: w.camera,
+            rms_px: view_rms(w, &points),
+            residuals: w
+                .obs
+                .iter()
+                .map(|&(i, p)| (i, pixel_error(&w.camera, &points[i], &p)))
+                .collect(),
+            outliers: w.outliers.clone(),
+        })
+        .collect();
+    Ok(Reconstruction {
+        views: views_out,
+        points,
+        observed,
+        similarity,
+        warnings,
+        iterations,
+    })
+}
+
+/// Face width for σ_g: the tragus distance when the scheme has tragi, else the
+/// landmarks' x-extent.
+fn face_width(prior: &[Point3<f64>], landmarks: &[crate::landmarks::LandmarkDef]) -> f64 {
+    let find = |n: &str| landmarks.iter().position(|l| l.name == n);
+    if let (Some(a), Some(b)) = (find("tragus_l"), find("tragus_r")) {
+        return (prior[a] - prior[b]).norm();
+    }
+    let (lo, hi) = prior
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p.x), hi.max(p.x))
+        });
+    (hi - lo).max(1e-3)
+}
+
+fn pixel_error(camera: &Camera, point: &Point3<f64>, pixel: &Point2<f64>) -> f64 {
+    camera
+        .project(point)
+        .map_or(f64::INFINITY, |q| (q - pixel).norm())
+}
+
+fn view_rms(w: &WorkView, points: &[Point3<f64>]) -> f64 {
+    let sum: f64 = w
+        .obs
+        .iter()
+        .map(|&(i, p)| pixel_error(&w.camera, &points[i], &p).powi(2))
+        .sum();
+    (sum / w.obs.len().max(1) as f64).sqrt()
+}
+
+/// σ of 2D Gaussian noise from residual norms: their median is σ√(2 ln 2).
+fn robust_sigma(errors: &[f64]) -> f64 {
+    if errors.is_empty() {
+        return 0.0;
+    }
+    let mut e: Vec<f64> = errors.iter().copied().filter(|x| x.is_finite()).collect();
+    if e.is_empty() {
+        return f64::INFINITY;
+    }
+    e.sort_by(f64::total_cmp);
+    e[e.len() / 2] / (2.0 * std::f64::consts::LN_2).sqrt()
+}
+
+/// The best of the DLT, affine and nominal-pose starts, each refined against the
+/// template's landmarks (which differ from the subject's by millimetres: a wide Huber
+/// threshold), by robust cost; the camera must see most points in front.
+fn initial_camera(
+    prior: &[Point3<f64>],
+    obs: &[(usize, Point2<f64>)],
+    principal: [f64; 2],
+    focal0: f64,
+    nominal_yaw: f64,
+) -> Option<Camera> {
+    let world: Vec<Point3<f64>> = obs.iter().map(|&(i, _)| prior[i]).collect();
+    let image: Vec<Point2<f64>> = obs.iter().map(|&(_, p)| p).collect();
+    let mut starts: Vec<Camera> = Vec::new();
+    if let Ok(c) = camera::resect_dlt(&world, &image, principal) {
+        // The DLT's focal length is poorly conditioned on a face; keep its pose.
+        starts.push(Camera {
+            focal_px: focal0,
+            ..c
+        });
+        if c.focal_px.is_finite() && c.focal_px > 0.2 * focal0 && c.focal_px < 5.0 * focal0 {
+            starts.push(c);
+        }
+    }
+    if let Ok(c) = camera::resect_affine(&world, &image, principal, focal0) {
+        starts.push(c);
+    }
+    for yaw in [nominal_yaw, -nominal_yaw] {
+        starts.push(nominal_camera(&world, &image, principal, focal0, yaw));
+    }
+    let options = RefineOptions {
+        refine_focal: false,
+        huber_px: 20.0,
+        max_iterations: 30,
+    };
+    let mut best: Option<(f64, Camera)> = None;
+    for start in starts {
+        let first = camera::refine(&start, &world, &image, &options);
+        let refined = camera::refine(
+            &first.camera,
+            &world,
+            &image,
+            &RefineOptions {
+                refine_focal: true,
+                ..options
+            },
+        );
+        // A focal length far from the start means the template could not pin it:
+        // keep the fixed-focal solution then.
+        let pick = if (refined.camera.focal_px / focal0).ln().abs() < 0.7 {
+            refined
+        } else {
+            first
+        };
+        let cost: f64 = world
+            .iter()
+            .zip(&image)
+            .map(|(x, p)| huber_cost(pixel_error(&pick.camera, x, p).min(1e4), 20.0))
+            .sum();
+        if cost.is_finite() && best.as_ref().is_none_or(|(b, _)| cost < *b) {
+            best = Some((cost, pick.camera));
+        }
+    }
+    best.map(|(_, c)| c)
+}
+
+/// A camera at `yaw` looking at the points' centroid from the distance that matches
+/// their spread in the image.
+fn nominal_camera(
+    world: &[Point3<f64>],
+    image: &[Point2<f64>],
+    principal: [f64; 2],
+    focal: f64,
+    yaw: f64,
+) -> Camera {
+    let n = world.len() as f64;
+    let cw = world.iter().map(|p| p.coords).sum::<Vector3<f64>>() / n;
+    let ci = image
+        .iter()
+        .map(|p| p.coords)
+        .sum::<nalgebra::Vector2<f64>>()
+        / n;
+    let spread3 = (world
+        .iter()
+        .map(|p| (p.coords - cw).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    let spread2 = (image
+        .iter()
+        .map(|p| (p.coords - ci).norm_squared())
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    let distance = if spread2 > 0.0 {
+        focal * spread3 * 0.8 / spread2
+    } else {
+        1.0
+    };
+    let mut cam = Camera::orbit(yaw, 0.0, distance, focal, principal);
+    // Centre the centroid on its image position.
+    let q = cam.to_camera(&Point3::from(cw));
+    let shift = (ci - nalgebra::Vector2::new(principal[0], principal[1])) / focal * q.z;
+    cam.translation += Vector3::new(shift.x - q.x, shift.y - q.y, 0.0);
+    cam
+}
+
+/// Warns when a view's camera is far from its nominal yaw, and when it matches another
+/// view's nominal yaw instead (a swapped photo).
+fn check_yaw(w: &WorkView, hint: Option<f64>, warnings: &mut Vec<SolveWarning>) {
+    let yaw = w.camera.yaw_deg();
+    let nominal = hint.unwrap_or(w.view.nominal_yaw_deg());
+    let gap = |a: f64, b: f64| ((a - b + 540.0) % 360.0 - 180.0).abs();
+    if gap(yaw, nominal) <= 25.0 {
+        return;
+    }
+    let closest = View::ALL
+        .into_iter()
+        .min_by(|a, b| gap(yaw, a.nominal_yaw_deg()).total_cmp(&gap(yaw, b.nominal_yaw_deg())))
+        .expect("views");
+    if closest != w.view && gap(yaw, closest.nominal_yaw_deg()) <= 25.0 {
+        warnings.push(SolveWarning::ViewSwapped {
+            view: w.view,
+            looks_like: closest,
+            yaw_deg: yaw,
+        });
+    } else {
+        warnings.push(SolveWarning::YawFarFromNominal {
+            view: w.view,
+            yaw_deg: yaw,
+            nominal_deg: nominal,
+        });
+    }
+}
+
+/// Linear (DLT) triangulation of every landmark seen in two views or more whose rays
+/// meet at more than 2°; a landmark seen once goes to the point of its ray nearest the
+/// template's; unseen ones stay at the template's.
+fn triangulate(work: &[WorkView], prior: &[Point3<f64>], n: usize) -> Vec<Point3<f64>> {
+    let mut points = prior.to_vec();
+    for (i, point) in points.iter_mut().enumerate().take(n) {
+        let rays: Vec<(&Camera, Point2<f64>)> = work
+            .iter()
+            .filter_map(|w| w.obs.iter().find(|o| o.0 == i).map(|o| (&w.camera, o.1)))
+            .collect();
+        let dir = |c: &Camera, p: &Point2<f64>| {
+            let d = Vector3::new(
+                (p.x - c.principal[0]) / c.focal_px,
+                (p.y - c.principal[1]) / c.focal_px,
+                1.0,
+            );
+            (c.rotation.inverse() * d).normalize()
+        };
+        match rays.len() {
+            0 => {}
+            1 => {
+                let (c, p) = rays[0];
+                let (o, r) = (c.centre(), dir(c, &p));
+                *point = o + r * r.dot(&(prior[i] - o)).max(0.0);
+            }
+            _ => {
+                let widest = rays
+                    .iter()
+                    .flat_map(|a| {
+                        rays.iter()
+                            .map(move |b| dir(a.0, &a.1).dot(&dir(b.0, &b.1)))
+                    })
+                    .fold(1.0, f64::min);
+                if widest > 2f64.to_radians().cos() {
+                    continue;
+                }
+                let mut a = DMatrix::<f64>::zeros(2 * rays.len(), 4);
+                for (k, (c, p)) in rays.iter().enumerate() {
+                    let m = c.rotation.matrix();
+                    let pm = nalgebra::Matrix3x4::from_fn(|r, col| {
+                        let kmat = Matrix3::new(
+                            c.focal_px,
+                            0.0,
+                            c.principal[0],
+                            0.0,
+                            c.focal_px,
+                            c.principal[1],
+                            0.0,
+                            0.0,
+                            1.0,
+                        );
+                        let rt = nalgebra::Matrix3x4::from_fn(|rr, cc| {
+                            if cc < 3 {
+                                m[(rr, cc)]
+                            } else {
+                                c.translation[rr]
+                            }
+                        });
+                        (kmat * rt)[(r, col)]
+                    });
+                    for col in 0..4 {
+                        a[(2 * k, col)] = p.x * pm[(2, col)] - pm[(0, col)];
+                        a[(2 * k + 1, col)] = p.y * pm[(2, col)] - pm[(1, col)];
+                    }
+                }
+                let svd = a.svd(false, true);
+                if let Some(vt) = svd.v_t {
+                    let (k, _) = svd
+                        .singular_values
+                        .iter()
+                        .enumerate()
+                        .min_by(|a, b| a.1.total_cmp(b.1))
+                        .expect("4 singular values");
+                    let h = vt.row(k);
+                    if h[3].abs() > 1e-12 {
+                        let x = Point3::new(h[0] / h[3], h[1] / h[3], h[2] / h[3]);
+                        if rays.iter().all(|(c, _)| c.to_camera(&x).z > 0.0)
+                            && (x - prior[i]).norm() < 0.1
+                        {
+                            *point = x;
+                        }
+                    }
+                }
+            }
+        }
+    }
+    points
+}
+
+/// The unknowns of the camera side: 6 pose parameters per view, then the focal
+/// parameters (one shared, or one per view).
+struct Layout {
+    views: usize,
+    shared_focal: bool,
+}
+
+impl Layout {
+    fn len(&self) -> usize {
+        6 * self.views + if self.shared_focal { 1 } else { self.views }
+    }
+    fn focal(&self, k: usize) -> usize {
+        6 * self.views + if self.shared_focal { 0 } else { k }
+    }
+}
+
+/// Groups of landmarks solved together: pairs of mirror partners when the symmetry
+/// prior couples them, single landmarks otherwise.
+fn blocks(
+    observed: &[bool],
+    landmarks: &[crate::landmarks::LandmarkDef],
+    symmetric: bool,
+) -> Vec<Vec<usize>> {
+    let mut out = Vec::new();
+    let mut done = vec![false; observed.len()];
+    for i in 0..observed.len() {
+        if done[i] || !observed[i] {
+            continue;
+        }
+        done[i] = true;
+        match landmarks[i].mirror {
+            Some(j) if symmetric && observed[j] && !done[j] => {
+                done[j] = true;
+                out.push(vec![i, j]);
+            }
+            _ => out.push(vec![i]),
+        }
+    }
+    out
+}
+
+/// Total cost (see the module notes) at the current state, with Huber weights on the
+/// reprojection terms.
+#[allow(clippy::too_many_arguments)]
+fn total_cost(
+    work: &[WorkView],
+    points: &[Point3<f64>],
+    prior: &[Point3<f64>],
+    landmarks: &[crate::landmarks::LandmarkDef],
+    observed: &[bool],
+    sigma_g: f64,
+    config: &SolveConfig,
+    model_prior: Option<&ModelPrior>,
+) -> f64 {
+    let mut cost = 0.0;
+    for w in work {
+        for &(i, p) in &w.obs {
+            let e = pixel_error(&w.camera, &points[i], &p).min(1e6) / config.sigma_px;
+            cost += 2.0 * huber_cost(e, config.huber);
+        }
+        let lf = (w.camera.focal_px / w.focal0).ln() / w.focal_sigma;
+        cost += lf * lf;
+    }
+    if let Some(m) = model_prior {
+        let d = m.offsets(points, prior);
+        cost += d.dot(&(&m.precision * &d));
+    }
+    for i in (0..points.len()).filter(|&i| observed[i]) {
+        if model_prior.is_none() {
+            cost += (points[i] - prior[i]).norm_squared() / (sigma_g * sigma_g);
+        }
+        if config.symmetry_weight > 0.0
+            && model_prior.is_none()
+            && let Some(j) = Some(landmarks[i].mirror.unwrap_or(i)).filter(|&j| observed[j])
+        {
+            let r = mirror(&points[i]) - points[j];
+            // Each pair is counted from both ends; midline points once.
+            let half = if j == i { 1.0 } else { 0.5 };
+            cost += half * config.symmetry_weight * r.norm_squared() / (sigma_g * sigma_g);
+        }
+    }
+    cost
+}
+
+/// The shape model's prior over the observed landmarks of one solve.
+struct ModelPrior {
+    set: Vec<usize>,
+    precision: DMatrix<f64>,
+}
+
+impl ModelPrior {
+    /// Stacked X − X⁰ over the set.
+    fn offsets(&self, points: &[Point3<f64>], prior: &[Point3<f64>]) -> DVector<f64> {
+        DVector::from_fn(3 * self.set.len(), |r, _| {
+            let i = self.set[r / 3];
+            points[i][r % 3] - prior[i][r % 3]
+        })
+    }
+}
+
+fn mirror(p: &Point3<f64>) -> Point3<f64> {
+    Point3::new(-p.x, p.y, p.z)
+}
+
+/// Levenberg–Marquardt bundle adjustment with the landmark blocks eliminated. Returns
+/// the number of iterations.
+fn bundle_adjust(
+    work: &mut [WorkView],
+    points: &mut [Point3<f64>],
+    prior: &[Point3<f64>],
+    landmarks: &[crate::landmarks::LandmarkDef],
+    sigma_g: f64,
+    config: &SolveConfig,
+    model: Option<&ShapeModel>,
+) -> usize {
+    let n = points.len();
+    let mut observed = vec![false; n];
+    for w in work.iter() {
+        for &(i, _) in &w.obs {
+            observed[i] = true;
+        }
+    }
+    // With a shape model every observed landmark is one block (the model couples them);
+    // its symmetry is the faces', so the symmetry prior applies only without one.
+    let symmetric = config.symmetry_weight > 0.0 && model.is_none();
+    let model_prior = model.map(|m| {
+        let set: Vec<usize> = (0..n).filter(|&i| observed[i]).collect();
+        let precision = m.precision(&set);
+        ModelPrior { set, precision }
+    });
+    let blocks = match &model_prior {
+        Some(m) => vec![m.set.clone()],
+        None => blocks(&observed, landmarks, symmetric),
+    };
+    let mut block_of = vec![(usize::MAX, 0usize); n];
+    for (b, members) in blocks.iter().enumerate() {
+        for (slot, &i) in members.iter().enumerate() {
+            block_of[i] = (b, slot);
+        }
+    }
+    let layout = Layout {
+        views: work.len(),
+        shared_focal: config.shared_focal,
+    };
+    if config.shared_focal && !work.is_empty() {
+        // One focal length: start every view from their geometric mean.
+        let mean =
+            (work.iter().map(|w| w.camera.focal_px.ln()).sum::<f64>() / work.len() as f64).exp();
+        for w in work.iter_mut() {
+            w.camera.focal_px = mean;
+        }
+    }
+    let c = layout.len();
+    let inv_sg2 = 1.0 / (sigma_g * sigma_g);
+    let mut cost = total_cost(
+        work,
+        points,
+        prior,
+        landmarks,
+        &observed,
+        sigma_g,
+        config,
+        model_prior.as_ref(),
+    );
+    let mut mu = 1e-4;
+    let mut iterations = 0;
+    while iterations < config.max_iterations {
+        iterations += 1;
+        // Normal equations: camera block u, landmark blocks v_b, coupling w_b.
+        let mut u = DMatrix::<f64>::zeros(c, c);
+        let mut gc = DVector::<f64>::zeros(c);
+        let mut v: Vec<DMatrix<f64>> = blocks
+            .iter()
+            .map(|m| DMatrix::zeros(3 * m.len(), 3 * m.len()))
+            .collect();
+        let mut wb: Vec<DMatrix<f64>> = blocks
+            .iter()
+            .map(|m| DMatrix::zeros(c, 3 * m.len()))
+            .collect();
+        let mut gb: Vec<DVector<f64>> =
+            blocks.iter().map(|m| DVector::zeros(3 * m.len())).collect();
+        for (k, w) in work.iter().enumerate() {
+            let idx: [usize; 7] = [
+                6 * k,
+                6 * k + 1,
+                6 * k + 2,
+                6 * k + 3,
+                6 * k + 4,
+                6 * k + 5,
+                layout.focal(k),
+            ];
+            for &(i, p) in &w.obs {
+                let Some((pixel, jc, jx)) = observation_jacobian(&w.camera, &points[i]) else {
+                    continue;
+                };
+                let r = (pixel - p) / config.sigma_px;
+                let weight = huber_weight(r.norm(), config.huber);
+                let jc = jc / config.sigma_px;
+                let jx = jx / config.sigma_px;
+                let (b, slot) = block_of[i];
+                let h_cc = weight * jc.transpose() * jc;
+                let g_c = weight * jc.transpose() * r;
+                for a in 0..7 {
+                    gc[idx[a]] += g_c[a];
+                    for bb in 0..7 {
+                        u[(idx[a], idx[bb])] += h_cc[(a, bb)];
+                    }
+                }
+                let h_cx = weight * jc.transpose() * jx;
+                for a in 0..7 {
+                    for q in 0..3 {
+                        wb[b][(idx[a], 3 * slot + q)] += h_cx[(a, q)];
+                    }
+                }
+                let h_xx = weight * jx.transpose() * jx;
+                let g_x = weight * jx.transpose() * r;
+                for a in 0..3 {
+                    gb[b][3 * slot + a] += g_x[a];
+                    for q in 0..3 {
+                        v[b][(3 * slot + a, 3 * slot + q)] += h_xx[(a, q)];
+                    }
+                }
+            }
+            // Focal prior.
+            let fi = layout.focal(k);
+            let lf = (w.camera.focal_px / w.focal0).ln() / w.focal_sigma;
+            u[(fi, fi)] += 1.0 / (w.focal_sigma * w.focal_sigma);
+            gc[fi] += lf / w.focal_sigma;
+        }
+        for (b, members) in blocks.iter().enumerate() {
+            if let Some(m) = &model_prior {
+                // Shape-model prior: dᵀ P d over the one block.
+                v[b] += &m.precision;
+                gb[b] += &m.precision * m.offsets(points, prior);
+                continue;
+            }
+            for (slot, &i) in members.iter().enumerate() {
+                // Template prior.
+                let r = (points[i] - prior[i]) * inv_sg2;
+                for a in 0..3 {
+                    v[b][(3 * slot + a, 3 * slot + a)] += inv_sg2;
+                    gb[b][3 * slot + a] += r[a];
+                }
+            }
+            if symmetric {
+                add_symmetry(
+                    &mut v[b],
+                    &mut gb[b],
+                    members,
+                    points,
+                    landmarks,
+                    config.symmetry_weight * inv_sg2,
+                );
+            }
+        }
+
+        let mut accepted = false;
+        for _ in 0..12 {
+            let mut s = u.clone();
+            for a in 0..c {
+                s[(a, a)] += mu * u[(a, a)].max(1e-9);
+            }
+            let mut rhs = -gc.clone();
+            let mut v_inv = Vec::with_capacity(blocks.len());
+            let mut ok = true;
+            for b in 0..blocks.len() {
+                let mut vb = v[b].clone();
+                for a in 0..vb.nrows() {
+                    vb[(a, a)] += mu * v[b][(a, a)].max(1e-9);
+                }
+                // V_b is symmetric positive definite (data, prior, damping): Cholesky,
+                // and V_b⁻¹ W_bᵀ by solving rather than inverting.
+                let Some(chol) = vb.cholesky() else {
+                    ok = false;
+                    break;
+                };
+                let viwt = chol.solve(&wb[b].transpose());
+                s -= &wb[b] * &viwt;
+                rhs += viwt.transpose() * &gb[b];
+                v_inv.push(chol);
+            }
+            let step_c = ok
+                .then(|| s.clone().cholesky().map(|ch| ch.solve(&rhs)))
+                .flatten();
+            let Some(step_c) = step_c else {
+                mu *= 10.0;
+                continue;
+            };
+            // Candidate state.
+            let mut cand_work = work.to_vec();
+            for (k, w) in cand_work.iter_mut().enumerate() {
+                let d = |a: usize| step_c[6 * k + a];
+                w.camera = apply_increment(
+                    &w.camera,
+                    Vector3::new(d(0), d(1), d(2)),
+                    Vector3::new(d(3), d(4), d(5)),
+                    step_c[layout.focal(k)],
+                );
+            }
+            let mut cand_points = points.to_vec();
+            for (b, members) in blocks.iter().enumerate() {
+                let step_b = v_inv[b].solve(&(-&gb[b] - wb[b].transpose() * &step_c));
+                for (slot, &i) in members.iter().enumerate() {
+                    cand_points[i] +=
+                        Vector3::new(step_b[3 * slot], step_b[3 * slot + 1], step_b[3 * slot + 2]);
+                }
+            }
+            let cand_cost = total_cost(
+                &cand_work,
+                &cand_points,
+                prior,
+                landmarks,
+                &observed,
+                sigma_g,
+                config,
+                model_prior.as_ref(),
+            );
+            if cand_cost.is_finite() && cand_cost < cost {
+                let gain = (cost - cand_cost) / cost.max(1e-300);
+                for (w, cw) in work.iter_mut().zip(cand_work) {
+                    w.camera = cw.camera;
+                }
+                points.copy_from_slice(&cand_points);
+                cost = cand_cost;
+                mu = (mu * 0.3).max(1e-12);
+                accepted = gain > 1e-12;
+                break;
+            }
+            mu *= 10.0;
+        }
+        if !accepted {
+            break;
+        }
+    }
+    iterations
+}
+
+/// The symmetry prior's terms inside one block: r = S X_i − X_j for a mirror pair, or
+/// r = S X_i − X_i (x = 0) for a midline landmark.
+fn add_symmetry(
+    v: &mut DMatrix<f64>,
+    g: &mut DVector<f64>,
+    members: &[usize],
+    points: &[Point3<f64>],
+    landmarks: &[crate::landmarks::LandmarkDef],
+    weight: f64,
+) {
+    let s = SMatrix::<f64, 3, 3>::from_diagonal(&Vector3::new(-1.0, 1.0, 1.0));
+    match members {
+        [i] if landmarks[*i].mirror.is_none_or(|j| j == *i) => {
+            // r = (S − I) X = (−2x, 0, 0).
+            let x = points[*i].x;
+            v[(0, 0)] += weight * 4.0;
+            g[0] += weight * 4.0 * x;
+        }
+        [i, j] => {
+            let r = s * points[*i].coords - points[*j].coords;
+            // ∂r/∂X_i = S, ∂r/∂X_j = −I.
+            for a in 0..3 {
+                for b in 0..3 {
+                    v[(a, b)] += weight * (s.transpose() * s)[(a, b)];
+                    v[(3 + a, 3 + b)] += weight * if a == b { 1.0 } else { 0.0 };
+                    v[(a, 3 + b)] -= weight * s[(b, a)];
+                    v[(3 + a, b)] -= weight * s[(a, b)];
+                }
+                g[a] += weight * (s.transpose() * r)[a];
+                g[3 + a] -= weight * r[a];
+            }
+        }
+        _ => {}
+    }
+}

@@ -1,0 +1,657 @@
+//! A small, exact, deterministic software z-buffer rasteriser: a triangle mesh seen
+//! through a pinhole [`View`] becomes a [`Raster`] holding, per pixel, the camera-space
+//! depth, the index of the triangle seen there and its perspective-correct barycentric
+//! weights.
+//!
+//! Tests use it to make ground truth (render a known head from known cameras, decide which
+//! landmarks are visible); texture fusion uses it for per-view visibility.
+//!
+//! How it draws:
+//! - Every position is transformed to camera space once, and projected once if it lies in
+//!   front of the near plane ([`NEAR`]).
+//! - Triangles crossing the near plane are clipped against `z = NEAR` and their visible
+//!   part is drawn, as one or two sub-triangles; triangles entirely behind it are skipped.
+//!   Where an edge crosses the plane, the crossing is computed from the edge's front corner
+//!   towards its back corner, so both triangles sharing that edge get the same point.
+//! - Coverage is decided at pixel centres (`x + 0.5`, `y + 0.5`) by the three edge
+//!   functions of the triangle over its bounding box clamped to the image, with the
+//!   top-left fill rule. Edge functions are evaluated in `f64` with a rounding-error bound;
+//!   where the bound cannot vouch for the sign (a pixel centre within about 1e-15 of the
+//!   edge, relative to the coordinates), the edge function is recomputed exactly. So every
+//!   coverage decision is the exact geometric one for the projected vertices, and the
+//!   top-left rule settles exact ties the same way for every triangle: a pixel centre
+//!   inside the projection of a crack-free mesh is drawn by exactly one of its triangles,
+//!   also on shared edges and at shared vertices — no cracks, no double coverage.
+//! - Barycentrics and depth are interpolated perspective-correctly (linearly in `1/z`).
+//! - The depth test is strictly-less on the stored `f32` depth and triangles are drawn in
+//!   index order, so on a tie the lower triangle index wins. The result depends only on
+//!   the input, never on timing.
+
+use nalgebra::{Matrix3, Point2, Point3, Vector3};
+
+/// Near-plane distance in metres: points with camera depth `z_c <= NEAR` are not seen.
+pub const NEAR: f64 = 1e-3;
+
+/// Largest image [`rasterize`] accepts, in pixels (64 Mpx).
+pub const MAX_PIXELS: u64 = 1 << 26;
+
+/// A pinhole view for rendering: OpenCV axes (x right, y down, z forward), world → camera
+/// `x_c = R X + t`, pixel = `(f x_c/z_c + cx, f y_c/z_c + cy)`. Pixel centres are at
+/// integer + 0.5 (pixel (0,0) covers [0,1)×[0,1)).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct View {
+    /// `R`, world → camera rotation (its rows are the camera axes in world coordinates).
+    pub rotation: Matrix3<f64>,
+    /// `t`, so that the camera centre is `C = −Rᵀ t`.
+    pub translation: Vector3<f64>,
+    /// Focal length in pixels (square pixels).
+    pub focal_px: f64,
+    /// Principal point `(cx, cy)` in pixels.
+    pub principal: [f64; 2],
+    pub width: u32,
+    pub height: u32,
+}
+
+impl View {
+    /// `p` in camera coordinates, `R p + t`.
+    pub fn to_camera(&self, p: &Point3<f64>) -> Vector3<f64> {
+        self.rotation * p.coords + self.translation
+    }
+
+    /// Pixel coordinates and camera depth `z_c` of world point `p`; `None` when `p` is not
+    /// in front of the near plane (`z_c <= NEAR`).
+    pub fn project(&self, p: &Point3<f64>) -> Option<(Point2<f64>, f64)> {
+        let c = self.to_camera(p);
+        // Written so that a NaN depth is not in front either.
+        if c.z > NEAR {
+            let [x, y] = self.pixel(&c);
+            Some((Point2::new(x, y), c.z))
+        } else {
+            None
+        }
+    }
+
+    /// Pixel coordinates of a camera-space point with `z > 0`. The one formula both
+    /// [`View::project`] and the rasteriser use.
+    fn pixel(&self, c: &Vector3<f64>) -> [f64; 2] {
+        [
+            self.focal_px * (c.x / c.z) + self.principal[0],
+            self.focal_px * (c.y / c.z) + self.principal[1],
+        ]
+    }
+
+    fn check(&self) -> Result<(), RasterError> {
+        let (w, h) = (self.width, self.height);
+        if w == 0 || h == 0 {
+            return Err(RasterError::EmptyImage {
+                width: w,
+                height: h,
+            });
+        }
+        if u64::from(w) * u64::from(h) > MAX_PIXELS {
+            return Err(RasterError::ImageTooLarge {
+                width: w,
+                height: h,
+                max: MAX_PIXELS,
+            });
+        }
+        if !(self.focal_px.is_finite() && self.focal_px > 0.0) {
+            return Err(RasterError::InvalidView(
+                "focal length must be finite and positive",
+            ));
+        }
+        let finite = self.rotation.iter().all(|v| v.is_finite())
+            && self.translation.iter().all(|v| v.is_finite())
+            && self.principal.iter().all(|v| v.is_finite());
+        if !finite {
+            return Err(RasterError::InvalidView(
+                "rotation, translation and principal point must be finite",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Why a mesh could not be rasterised.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RasterError {
+    #[error("image size {width}×{height} is empty")]
+    EmptyImage { width: u32, height: u32 },
+    #[error("image size {width}×{height} exceeds the limit of {max} pixels")]
+    ImageTooLarge { width: u32, height: u32, max: u64 },
+    #[error("invalid view: {0}")]
+    InvalidView(&'static str),
+    #[error("position {index} is not finite")]
+    NonFinitePosition { index: usize },
+    #[error(
+        "triangle {triangle} corner {corner} refers to position {index}, but there are only {positions}"
+    )]
+    IndexOutOfRange {
+        triangle: usize,
+        corner: usize,
+        index: u32,
+        positions: usize,
+    },
+    #[error("{count} triangles do not fit the u32 triangle index")]
+    TooManyTriangles { count: usize },
+}
+
+/// The rendered buffers, row-major (`index = y * width + x`, row 0 at the top).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Raster {
+    pub width: u32,
+    pub height: u32,
+    /// Camera-space depth `z_c` per pixel, `f32::INFINITY` where empty.
+    pub depth: Vec<f32>,
+    /// Index of the triangle seen at each pixel, [`Raster::EMPTY`] where empty.
+    pub triangle: Vec<u32>,
+    /// Perspective-correct barycentric weights of the seen triangle's 3 corners per pixel
+    /// (summing to 1), `[0, 0, 0]` where empty.
+    pub barycentric: Vec<[f32; 3]>,
+}
+
+impl Raster {
+    /// The `triangle` entry of a pixel no triangle covers.
+    pub const EMPTY: u32 = u32::MAX;
+
+    /// How far behind the 3×3-neighbourhood depth a point may lie and still be visible,
+    /// in units of the neighbourhood's depth change per pixel (see [`Raster::is_visible`]).
+    pub const SLOPE_BIAS_PX: f64 = 1.0;
+
+    fn empty(width: u32, height: u32) -> Raster {
+        let n = width as usize * height as usize;
+        Raster {
+            width,
+            height,
+            depth: vec![f32::INFINITY; n],
+            triangle: vec![Raster::EMPTY; n],
+            barycentric: vec![[0.0; 3]; n],
+        }
+    }
+
+    /// Number of pixels some triangle covers.
+    pub fn covered(&self) -> usize {
+        self.triangle
+            .iter()
+            .filter(|&&t| t != Raster::EMPTY)
+            .count()
+    }
+
+    /// Whether world point `p` is visible in this raster (rendered with `view`): it
+    /// projects inside the image, lies in front of the near plane, and is not hidden by the
+    /// z-buffer around it.
+    ///
+    /// Over the 3×3 block of pixels centred on the pixel `p` falls in (clipped to the
+    /// image): if any of them is empty, `p` is at or beyond a silhouette and counts as
+    /// visible. Otherwise, with `d_max` and `d_min` the largest and smallest depth in the
+    /// block, `p` is visible when its depth is at most
+    /// `d_max + tolerance + SLOPE_BIAS_PX · (d_max − d_min) / 2`: the maximum keeps points
+    /// on silhouettes and on surfaces sloping away from being lost to pixel aliasing, and
+    /// the slope-scaled term (half the block's depth range is about one pixel's worth of
+    /// depth change) covers the sub-pixel offset of `p` from the pixel centres, e.g. at the
+    /// bottom of a crease. `tolerance` is absolute, in metres (negative or NaN counts as 0).
+    pub fn is_visible(&self, view: &View, p: &Point3<f64>, tolerance: f64) -> bool {
+        let Some((pixel, z)) = view.project(p) else {
+            return false;
+        };
+        let inside = pixel.x >= 0.0
+            && pixel.y >= 0.0
+            && pixel.x < f64::from(self.width)
+            && pixel.y < f64::from(self.height);
+        if !inside {
+            return false;
+        }
+        // In range and non-negative, so the casts floor.
+        let (px, py) = (pixel.x as u32, pixel.y as u32);
+        let (mut d_min, mut d_max) = (f32::INFINITY, f32::NEG_INFINITY);
+        for y in py.saturating_sub(1)..=(py + 1).min(self.height - 1) {
+            for x in px.saturating_sub(1)..=(px + 1).min(self.width - 1) {
+                let i = y as usize * self.width as usize + x as usize;
+                // A pixel missing from a hand-made, inconsistent raster counts as empty.
+                let d = self.depth.get(i).copied().unwrap_or(f32::INFINITY);
+                if d == f32::INFINITY {
+                    return true;
+                }
+                d_min = d_min.min(d);
+                d_max = d_max.max(d);
+            }
+        }
+        let (d_min, d_max) = (f64::from(d_min), f64::from(d_max));
+        let bias = Raster::SLOPE_BIAS_PX * (d_max - d_min) / 2.0;
+        z <= d_max + tolerance.max(0.0) + bias
+    }
+
+    /// A colour per pixel: `f(triangle, barycentric)` where a triangle is seen,
+    /// `background` elsewhere. Row-major like the buffers.
+    pub fn shade(
+        &self,
+        background: [f32; 3],
+        mut f: impl FnMut(u32, [f32; 3]) -> [f32; 3],
+    ) -> Vec<[f32; 3]> {
+        self.triangle
+            .iter()
+            .zip(&self.barycentric)
+            .map(|(&t, &b)| {
+                if t == Raster::EMPTY {
+                    background
+                } else {
+                    f(t, b)
+                }
+            })
+            .collect()
+    }
+}
+
+/// Renders `triangles` (indices into `positions`, metres) seen through `view`.
+///
+/// Parts of triangles behind the near plane ([`NEAR`]) are clipped away; the rest is
+/// drawn. Cost: one transform per position, then per triangle its bounding box in pixels
+/// (clamped to the image), plus setting up the 20 bytes per pixel of the buffers. The
+/// 48,836-triangle default head at 1600×1200 takes some 15–30 ms in a release build, up
+/// to half of it for the buffers' fresh memory on a first render.
+///
+/// With `cull_backfaces`, triangles whose corners run clockwise as seen from the camera
+/// (their counter-clockwise normal points away from it) are skipped; triangles seen
+/// exactly edge-on cover nothing either way. Inputs are checked before anything is
+/// allocated: the image must be non-empty and at most [`MAX_PIXELS`], the view finite
+/// with a positive focal length, every position finite and every index in range.
+pub fn rasterize(
+    positions: &[Point3<f64>],
+    triangles: &[[u32; 3]],
+    view: &View,
+    cull_backfaces: bool,
+) -> Result<Raster, RasterError> {
+    view.check()?;
+    if let Some(index) = positions
+        .iter()
+        .position(|p| !p.iter().all(|c| c.is_finite()))
+    {
+        return Err(RasterError::NonFinitePosition { index });
+    }
+    // u32::MAX is the empty marker, so triangle indices must stay below it.
+    if triangles.len() >= Raster::EMPTY as usize {
+        return Err(RasterError::TooManyTriangles {
+            count: triangles.len(),
+        });
+    }
+    for (triangle, tri) in triangles.iter().enumerate() {
+        if let Some(corner) = tri.iter().position(|&v| v as usize >= positions.len()) {
+            return Err(RasterError::IndexOutOfRange {
+                triangle,
+                corner,
+                index: tri[corner],
+                positions: positions.len(),
+            });
+        }
+    }
+
+    let camera: Vec<Vector3<f64>> = positions.iter().map(|p| view.to_camera(p)).collect();
+    // Screen position and 1/z of every position in front of the near plane (unused, and
+    // NaN, for the others).
+    let screen: Vec<[f64; 3]> = camera
+        .iter()
+        .map(|c| {
+            if c.z > NEAR {
+                let [x, y] = view.pixel(c);
+                [x, y, 1.0 / c.z]
+            } else {
+                [f64::NAN; 3]
+            }
+        })
+        .collect();
+
+    let mut raster = Raster::empty(view.width, view.height);
+    for (t, tri) in triangles.iter().enumerate() {
+        let index = t as u32; // < u32::MAX, checked above
+        let [a, b, c] = [0, 1, 2].map(|k| camera[tri[k] as usize]);
+        // The sign of det[a b c] = a · ((b − a) × (c − a)) is the orientation of the
+        // projected triangle (negative: counter-clockwise on screen, i.e. front-facing).
+        let facing = a.dot(&(b - a).cross(&(c - a)));
+        if facing == 0.0 || (cull_backfaces && facing > 0.0) {
+            continue;
+        }
+        let front = [a.z > NEAR, b.z > NEAR, c.z > NEAR];
+        if front == [true; 3] {
+            let corner = |k: usize| {
+                let [x, y, inv_z] = screen[tri[k] as usize];
+                Corner {
+                    xy: [x, y],
+                    inv_z,
+                    weights: UNIT[k],
+                }
+            };
+            raster.draw(index, [corner(0), corner(1), corner(2)]);
+        } else if front != [false; 3] {
+            let (polygon, n) = clip_near(view, [a, b, c], front, |k| {
+                let [x, y, _] = screen[tri[k] as usize];
+                [x, y]
+            });
+            raster.draw(index, [polygon[0], polygon[1], polygon[2]]);
+            if n == 4 {
+                raster.draw(index, [polygon[0], polygon[2], polygon[3]]);
+            }
+        }
+    }
+    Ok(raster)
+}
+
+const UNIT: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
+/// A corner of a (sub-)triangle to draw: screen position, 1/z, and its barycentric
+/// weights with respect to the original triangle.
+#[derive(Debug, Clone, Copy, Default)]
+struct Corner {
+    xy: [f64; 2],
+    inv_z: f64,
+    weights: [f64; 3],
+}
+
+/// Clips a triangle that crosses the near plane (`front[k]`: corner `k` is in front of
+/// it) against `z = NEAR`, keeping the corner order: returns the polygon and its size, 3
+/// or 4. `screen(k)` is the precomputed screen position of corner `k`.
+fn clip_near(
+    view: &View,
+    cam: [Vector3<f64>; 3],
+    front: [bool; 3],
+    screen: impl Fn(usize) -> [f64; 2],
+) -> ([Corner; 4], usize) {
+    let mut polygon = [Corner::default(); 4];
+    let mut n = 0;
+    for i in 0..3 {
+        let j = (i + 1) % 3;
+        if front[i] {
+            polygon[n] = Corner {
+                xy: screen(i),
+                inv_z: 1.0 / cam[i].z,
+                weights: UNIT[i],
+            };
+            n += 1;
+        }
+        if front[i] != front[j] {
+            // Always from the corner in front to the one behind, so the triangle on the
+            // other side of this edge computes the very same point.
+            let (f, b) = if front[i] { (i, j) } else { (j, i) };
+            let (pf, pb) = (cam[f], cam[b]);
+            let s = (NEAR - pf.z) / (pb.z - pf.z);
+            let p = Vector3::new(pf.x + (pb.x - pf.x) * s, pf.y + (pb.y - pf.y) * s, NEAR);
+            let weights = [0, 1, 2].map(|k| UNIT[f][k] + (UNIT[b][k] - UNIT[f][k]) * s);
+            polygon[n] = Corner {
+                xy: view.pixel(&p),
+                inv_z: 1.0 / NEAR,
+                weights,
+            };
+            n += 1;
+        }
+    }
+    (polygon, n)
+}
+
+/// The edge function of a directed screen edge `a → b`,
+/// `E(p) = (b − a) × (p − a)`: positive on the left of the edge in y-down pixel
+/// coordinates, i.e. inside a triangle of positive signed area. [`Edge::inside`] decides
+/// its sign exactly, so the edge `b → a` has exactly the opposite sign everywhere.
+#[derive(Debug, Clone, Copy)]
+struct Edge {
+    a: [f64; 2],
+    b: [f64; 2],
+    dir: [f64; 2],
+    /// Whether points exactly on the edge belong to the triangle (top-left rule: a top
+    /// edge, horizontal with the inside below, or a left edge, going up). This is the sign
+    /// `E` takes at a sample point moved by an infinitesimal `(ε, ε²)`, so ties are decided
+    /// as if no pixel centre were ever exactly on an edge.
+    inclusive: bool,
+    /// Bound on the rounding error of `E` evaluated in `f64` at the pixel centres the
+    /// triangle is tested at: beyond it the computed sign is certain.
+    bound: f64,
+}
+
+impl Edge {
+    /// The edge `a → b`, to be evaluated at points with `x` in `[x_lo, x_hi]` and `y` in
+    /// `[y_lo, y_hi]` (`extent`).
+    fn new(a: [f64; 2], b: [f64; 2], extent: [f64; 4]) -> Edge {
+        let dir = [b[0] - a[0], b[1] - a[1]];
+        let [x_lo, x_hi, y_lo, y_hi] = extent;
+        let dx = (x_lo - a[0]).abs().max((x_hi - a[0]).abs());
+        let dy = (y_lo - a[1]).abs().max((y_hi - a[1]).abs());
+        // The largest |row| + |col| over the extent, with a margin for the rounding of the
+        // products and of this bound itself.
+        let reach = (dir[0].abs() * dy + dir[1].abs() * dx) * (1.0 + 1e-12);
+        Edge {
+            a,
+            b,
+            dir,
+            inclusive: dir[1] < 0.0 || (dir[1] == 0.0 && dir[0] > 0.0),
+            bound: ORIENT_ERROR_BOUND * reach,
+        }
+    }
+
+    /// The part of `E` that is constant along the pixel row at `y`.
+    fn row(&self, y: f64) -> f64 {
+        self.dir[0] * (y - self.a[1])
+    }
+
+    /// `E` at `(x, y)` given `row(y)`, rounded.
+    fn at(&self, row: f64, x: f64) -> f64 {
+        row - self.dir[1] * (x - self.a[0])
+    }
+
+    /// Whether the triangle covers `(x, y)` as far as this edge goes, given the rounded
+    /// `e = at(row(y), x)`: exact, with the top-left rule for points on the edge.
+    fn inside(&self, e: f64, x: f64, y: f64) -> bool {
+        if e > self.bound {
+            true
+        } else if e < -self.bound {
+            false
+        } else {
+            self.inside_exact(x, y)
+        }
+    }
+
+    #[cold]
+    #[inline(never)]
+    fn inside_exact(&self, x: f64, y: f64) -> bool {
+        let e = exact::orient(self.a, self.b, [x, y]);
+        e > 0.0 || (e == 0.0 && self.inclusive)
+    }
+}
+
+/// Bound on the relative rounding error of `(x₁ − x₂)(y₁ − y₂) − (x₃ − x₄)(y₃ − y₄)`
+/// evaluated in `f64`, relative to the sum of the magnitudes of the two computed
+/// products (Shewchuk's `ccwerrboundA`, `(3 + 16ε)ε` with `ε = 2⁻⁵³`).
+const ORIENT_ERROR_BOUND: f64 = (3.0 + 16.0 * f64::EPSILON / 2.0) * f64::EPSILON / 2.0;
+
+/// `(b − a) × (p − a)` with the exact sign: twice the signed area of the screen triangle
+/// `(a, b, p)`, positive when it runs clockwise on screen (y down).
+fn orient(a: [f64; 2], b: [f64; 2], p: [f64; 2]) -> f64 {
+    let left = (b[0] - a[0]) * (p[1] - a[1]);
+    let right = (b[1] - a[1]) * (p[0] - a[0]);
+    let e = left - right;
+    if e.abs() > ORIENT_ERROR_BOUND * (left.abs() + right.abs()) {
+        e
+    } else {
+        exact::orient(a, b, p)
+    }
+}
+
+/// Exact evaluation of the edge function with floating-point expansions (Dekker, Knuth,
+/// Shewchuk): every rounding error is kept as a further term, and the sign of the exact
+/// sum is that of its largest term. Exact as long as no product overflows or underflows,
+/// which holds for any coordinate a sane image produces.
+mod exact {
+    /// `a + b = s + e` exactly.
+    fn two_sum(a: f64, b: f64) -> (f64, f64) {
+        let s = a + b;
+        let bv = s - a;
+        (s, (a - (s - bv)) + (b - bv))
+    }
+
+    /// `a · b = p + e` exactly.
+    fn two_product(a: f64, b: f64) -> (f64, f64) {
+        let p = a * b;
+        (p, a.mul_add(b, -p))
+    }
+
+    /// `(b − a) × (p − a)`, approximated by the largest term of its exact expansion: the
+    /// sign is exact and the value correct to about one ulp. Rarely needed, so kept out of
+    /// the rasteriser's inner loop.
+    #[cold]
+    #[inline(never)]
+    pub(super) fn orient(a: [f64; 2], b: [f64; 2], p: [f64; 2]) -> f64 {
+        let dx = two_sum(b[0], -a[0]);
+        let dy = two_sum(b[1], -a[1]);
+        let tx = two_sum(p[0], -a[0]);
+        let ty = two_sum(p[1], -a[1]);
+        // (dx.0 + dx.1)(ty.0 + ty.1) − (dy.0 + dy.1)(tx.0 + tx.1): 8 products, 16 terms.
+        let mut terms = [0.0; 16];
+        let factors = [(dx, ty, 1.0), (dy, tx, -1.0)];
+        for (k, (u, v, sign)) in factors.into_iter().enumerate() {
+            for (j, (x, y)) in [(u.0, v.0), (u.0, v.1), (u.1, v.0), (u.1, v.1)]
+                .into_iter()
+                .enumerate()
+            {
+                let (hi, lo) = two_product(x, y);
+                terms[8 * k + 2 * j] = sign * hi;
+                terms[8 * k + 2 * j + 1] = sign * lo;
+            }
+        }
+        // Grow a non-overlapping expansion, smallest magnitude first, one term at a time.
+        let mut expansion = [0.0; 16];
+        for (len, &term) in terms.iter().enumerate() {
+            let mut q = term;
+            for e in &mut expansion[..len] {
+                let (s, err) = two_sum(q, *e);
+                *e = err;
+                q = s;
+            }
+            expansion[len] = q;
+        }
+        // The largest non-zero component outweighs all the others together.
+        expansion
+            .iter()
+            .rev()
+            .find(|&&c| c != 0.0)
+            .copied()
+            .unwrap_or(0.0)
+    }
+}
+
+impl Raster {
+    /// Rasterises one triangle that lies entirely in front of the near plane into the
+    /// buffers, with triangle index `index`.
+    fn draw(&mut self, index: u32, mut v: [Corner; 3]) {
+        let area = orient(v[0].xy, v[1].xy, v[2].xy);
+        if !(area != 0.0 && area.is_finite()) {
+            return;
+        }
+        if area < 0.0 {
+            v.swap(1, 2);
+        }
+        // Pixels whose centres lie in the bounding box, clamped to the image.
+        let xs = [v[0].xy[0], v[1].xy[0], v[2].xy[0]];
+        let ys = [v[0].xy[1], v[1].xy[1], v[2].xy[1]];
+        let (x0, x1) = pixel_range(xs, self.width);
+        let (y0, y1) = pixel_range(ys, self.height);
+        if x0 > x1 || y0 > y1 {
+            return;
+        }
+        let centre = |i: usize| i as f64 + 0.5;
+        let extent = [centre(x0), centre(x1), centre(y0), centre(y1)];
+        // Edge k is opposite corner k, so E_k / ΣE is corner k's screen-space weight.
+        let edges = [
+            Edge::new(v[1].xy, v[2].xy, extent),
+            Edge::new(v[2].xy, v[0].xy, extent),
+            Edge::new(v[0].xy, v[1].xy, extent),
+        ];
+
+        let width = self.width as usize;
+        let inv_z = [v[0].inv_z, v[1].inv_z, v[2].inv_z];
+        let [w0, w1, w2] = [v[0].weights, v[1].weights, v[2].weights];
+        for y in y0..=y1 {
+            let py = centre(y);
+            let rows = [edges[0].row(py), edges[1].row(py), edges[2].row(py)];
+            let span = y * width + x0..=y * width + x1;
+            let pixels = self.depth[span.clone()]
+                .iter_mut()
+                .zip(&mut self.triangle[span.clone()])
+                .zip(&mut self.barycentric[span]);
+            let mut px = centre(x0) - 1.0;
+            let mut entered = false;
+            for ((depth, triangle), barycentric) in pixels {
+                px += 1.0; // exact: small integers + 0.5
+                let e = [
+                    edges[0].at(rows[0], px),
+                    edges[1].at(rows[1], px),
+                    edges[2].at(rows[2], px),
+                ];
+                let inside = edges[0].inside(e[0], px, py)
+                    && edges[1].inside(e[1], px, py)
+                    && edges[2].inside(e[2], px, py);
+                if !inside {
+                    // Each edge function is monotonic along the row, so the covered
+                    // pixels of a row are contiguous.
+                    if entered {
+                        break;
+                    }
+                    continue;
+                }
+                entered = true;
+                // Perspective-correct: 1/z and w/z are linear in screen space. Inside the
+                // triangle ΣE > 0 and every 1/z > 0, so z lies between the corners' depths
+                // (the NaN test only guards against overflowing coordinates).
+                let p = [e[0] * inv_z[0], e[1] * inv_z[1], e[2] * inv_z[2]];
+                let inv_q = 1.0 / (p[0] + p[1] + p[2]);
+                let z = ((e[0] + e[1] + e[2]) * inv_q) as f32;
+                if z.is_nan() || z >= *depth {
+                    continue;
+                }
+                let m = [p[0] * inv_q, p[1] * inv_q, p[2] * inv_q];
+                let weight = |k: usize| (m[0] * w0[k] + m[1] * w1[k] + m[2] * w2[k]) as f32;
+                *depth = z;
+                *triangle = index;
+                *barycentric = [weight(0), weight(1), weight(2)];
+            }
+        }
+    }
+}
+
+/// The pixels `lo..=hi` (of `0..size`) whose centres lie between the smallest and the
+/// largest of `c`; empty (`lo > hi`) if none does.
+fn pixel_range(c: [f64; 3], size: u32) -> (usize, usize) {
+    let lo = c[0].min(c[1]).min(c[2]) - 0.5;
+    let hi = c[0].max(c[1]).max(c[2]) - 0.5;
+    let last = f64::from(size - 1);
+    if !(lo <= last && hi >= 0.0) {
+        return (1, 0); // also for NaN
+    }
+    // Both clamped into [0, size − 1], where the casts truncate = floor.
+    let lo = lo.max(0.0);
+    let floor = lo as usize;
+    let first = floor + usize::from((floor as f64) < lo); // ceil
+    (first, hi.min(last) as usize)
+}
+
+/// Bilinear lookup in an RGB texture of `width × height` texels stored row by row from
+/// the top. `uv` follows glTF (`u` to the right, `v` downward from the top-left corner of
+/// the image, texel centres at `((i + 0.5) / width, (j + 0.5) / height)`), with
+/// clamp-to-edge addressing. An empty texture, or one with fewer than `width × height`
+/// texels, reads as black; a NaN coordinate gives NaN.
+pub fn sample_bilinear(texture: &[[f32; 3]], width: u32, height: u32, uv: [f32; 2]) -> [f32; 3] {
+    let (w, h) = (width as usize, height as usize);
+    if w == 0 || h == 0 || w.checked_mul(h).is_none_or(|n| texture.len() < n) {
+        return [0.0; 3];
+    }
+    let axis = |c: f32, n: usize| {
+        let t = (f64::from(c) * n as f64 - 0.5).clamp(0.0, (n - 1) as f64);
+        let i = t.floor() as usize; // in [0, n) after the clamp; 0 for NaN
+        (i, (i + 1).min(n - 1), t - i as f64)
+    };
+    let (x0, x1, fx) = axis(uv[0], w);
+    let (y0, y1, fy) = axis(uv[1], h);
+    let texel = |x: usize, y: usize| texture[y * w + x];
+    let (t00, t10, t01, t11) = (texel(x0, y0), texel(x1, y0), texel(x0, y1), texel(x1, y1));
+    [0, 1, 2].map(|k| {
+        let top = f64::from(t00[k]) * (1.0 - fx) + f64::from(t10[k]) * fx;
+        let bottom = f64::from(t01[k]) * (1.0 - fx) + f64::from(t11[k]) * fx;
+        (top * (1.0 - fy) + bottom * fy) as f32
+    })
+}
