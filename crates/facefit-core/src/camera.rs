@@ -116,7 +116,7 @@ impl Camera {
     fn project_with_jacobian(
         &self,
         q: &Vector3<f64>,
-    ) -> (Point2<f64>, Matrix2x3<f64>, Vector2<f64>) {
+    ) -> (Point2<f64>, Matrix2x3<f64>, Vector2<f64>, Vector2<f64>) {
         let iz = 1.0 / q.z;
         let (u, v) = (q.x * iz, q.y * iz);
         let r2 = u * u + v * v;
@@ -129,7 +129,13 @@ impl Camera {
         let dd = nalgebra::Matrix2::new(d + k * u * u, k * u * v, k * u * v, d + k * v * v);
         let jq = f * dd * duv;
         let pixel = Point2::new(f * d * u + self.principal[0], f * d * v + self.principal[1]);
-        (pixel, jq, Vector2::new(f * d * u, f * d * v))
+        // ∂p/∂ln f = f d (u, v); ∂p/∂k1 = f r² (u, v).
+        (
+            pixel,
+            jq,
+            Vector2::new(f * d * u, f * d * v),
+            Vector2::new(f * r2 * u, f * r2 * v),
+        )
     }
 
     /// The angle (degrees) between this camera's rotation and `other`'s.
@@ -434,7 +440,19 @@ pub(crate) fn apply_increment(
     dt: Vector3<f64>,
     dlnf: f64,
 ) -> Camera {
+    apply_increment_k1(camera, omega, dt, dlnf, 0.0)
+}
+
+/// [`apply_increment`] and k1 ← k1 + δk1.
+pub(crate) fn apply_increment_k1(
+    camera: &Camera,
+    omega: Vector3<f64>,
+    dt: Vector3<f64>,
+    dlnf: f64,
+    dk1: f64,
+) -> Camera {
     Camera {
+        k1: camera.k1 + dk1,
         rotation: Rotation3::new(omega) * camera.rotation,
         translation: Rotation3::new(omega) * camera.translation + dt,
         focal_px: camera.focal_px * dlnf.exp(),
@@ -442,24 +460,25 @@ pub(crate) fn apply_increment(
     }
 }
 
-/// Per-observation derivatives of the pixel with respect to the camera's 7 parameters
-/// (ω, t, ln f) and to the world point, for the increment of [`apply_increment`]:
+/// Per-observation derivatives of the pixel with respect to the camera's 8 parameters
+/// (ω, t, ln f, k1) and to the world point, for the increment of [`apply_increment_k1`]:
 /// q' = exp(ω)(R X + t) + δt, so ∂q/∂ω = −[q]×, ∂q/∂t = I, ∂q/∂X = R.
 pub(crate) fn observation_jacobian(
     camera: &Camera,
     point: &Point3<f64>,
-) -> Option<(Point2<f64>, SMatrix<f64, 2, 7>, Matrix2x3<f64>)> {
+) -> Option<(Point2<f64>, SMatrix<f64, 2, 8>, Matrix2x3<f64>)> {
     let q = camera.to_camera(point);
     if q.z <= 1e-9 {
         return None;
     }
-    let (pixel, jq, jf) = camera.project_with_jacobian(&q);
+    let (pixel, jq, jf, jk) = camera.project_with_jacobian(&q);
     let skew = Matrix3::new(0.0, -q.z, q.y, q.z, 0.0, -q.x, -q.y, q.x, 0.0);
     let j_omega = jq * (-skew);
-    let mut jc = SMatrix::<f64, 2, 7>::zeros();
+    let mut jc = SMatrix::<f64, 2, 8>::zeros();
     jc.fixed_view_mut::<2, 3>(0, 0).copy_from(&j_omega);
     jc.fixed_view_mut::<2, 3>(0, 3).copy_from(&jq);
     jc.fixed_view_mut::<2, 1>(0, 6).copy_from(&jf);
+    jc.fixed_view_mut::<2, 1>(0, 7).copy_from(&jk);
     let jx = jq * camera.rotation.matrix();
     Some((pixel, jc, jx))
 }
@@ -508,6 +527,7 @@ pub fn refine(
             let Some((pixel, jc, _)) = observation_jacobian(&cam, x) else {
                 continue;
             };
+            let jc = jc.fixed_columns::<7>(0).into_owned();
             let r = pixel - p;
             let w = huber_weight(r.norm(), options.huber_px);
             h += w * jc.transpose() * jc;
@@ -598,14 +618,15 @@ mod tests {
         for x in &world[..5] {
             let (p0, jc, jx) = observation_jacobian(&cam, x).unwrap();
             let h = 1e-7;
-            for k in 0..7 {
-                let mut d = SVector::<f64, 7>::zeros();
+            for k in 0..8 {
+                let mut d = SVector::<f64, 8>::zeros();
                 d[k] = h;
-                let c = apply_increment(
+                let c = apply_increment_k1(
                     &cam,
                     d.fixed_rows::<3>(0).into_owned(),
                     d.fixed_rows::<3>(3).into_owned(),
                     d[6],
+                    d[7],
                 );
                 let num = (c.project(x).unwrap() - p0) / h;
                 assert!(

@@ -32,7 +32,7 @@ use std::sync::OnceLock;
 use nalgebra::{DMatrix, DVector, Matrix3, Point2, Point3, Rotation3, SMatrix, Vector3};
 
 use crate::camera::{
-    self, Camera, RefineOptions, apply_increment, huber_cost, huber_weight, observation_jacobian,
+    self, Camera, RefineOptions, apply_increment_k1, huber_cost, huber_weight, observation_jacobian,
 };
 use crate::landmarks::View;
 use crate::template::{SurfacePoint, Template};
@@ -72,6 +72,11 @@ pub struct SolveConfig {
     pub focal_sigma_guess: f64,
     /// A view whose reprojection RMS exceeds this (pixels) is rejected.
     pub reject_rms_px: f64,
+    /// Whether each view's radial distortion k1 is estimated (off: k1 = 0), with a
+    /// N(0, 0.2²) prior that keeps it small where the landmarks do not pin it. A face in
+    /// the middle of the frame pins k1 poorly (focal length and pose absorb most of
+    /// it): enable when the face spans much of the image.
+    pub estimate_k1: bool,
     /// Observations beyond this many robust σ are outliers.
     pub outlier_sigmas: f64,
     /// Silhouette landmarks (ibug68 jaw contour) are used only in views whose nominal
@@ -91,6 +96,7 @@ impl Default for SolveConfig {
             focal_sigma_exif: 0.005,
             focal_sigma_guess: 1.0,
             reject_rms_px: 4.0,
+            estimate_k1: false,
             outlier_sigmas: 4.0,
             silhouette_max_yaw_deg: 15.0,
             max_iterations: 100,
@@ -582,6 +588,24 @@ pub fn solve_with_model(
             .collect();
         let sigma = robust_sigma(&errors);
         let threshold = (config.outlier_sigmas * sigma).max(config.sigma_px);
+        // A view far beyond the bound explains its landmarks with no camera (scrambled
+        // or another person's): reject it before blaming single landmarks.
+        let gross = work
+            .iter()
+            .enumerate()
+            .map(|(k, w)| (k, view_rms(w, &points)))
+            .filter(|&(_, rms)| rms > 3.0 * config.reject_rms_px)
+            .max_by(|a, b| a.1.total_cmp(&b.1));
+        if let Some((k, rms)) = gross
+            && work.len() > 1
+        {
+            let w = work.remove(k);
+            warnings.push(SolveWarning::ViewRejected {
+                view: w.view,
+                reason: format!("reprojection RMS {rms:.1} px: no camera explains its landmarks"),
+            });
+            continue;
+        }
         // One observation at a time, the worst first: a grossly wrong landmark drags
         // its neighbours in other views past the threshold until it is gone.
         let pts = &points;
@@ -959,20 +983,30 @@ fn triangulate(work: &[WorkView], prior: &[Point3<f64>], n: usize) -> Vec<Point3
 }
 
 /// The unknowns of the camera side: 6 pose parameters per view, then the focal
-/// parameters (one shared, or one per view).
+/// parameters (one shared, or one per view), then each view's k1 when estimated.
 struct Layout {
     views: usize,
     shared_focal: bool,
+    k1: bool,
 }
 
 impl Layout {
+    fn focal_count(&self) -> usize {
+        if self.shared_focal { 1 } else { self.views }
+    }
     fn len(&self) -> usize {
-        6 * self.views + if self.shared_focal { 1 } else { self.views }
+        6 * self.views + self.focal_count() + if self.k1 { self.views } else { 0 }
     }
     fn focal(&self, k: usize) -> usize {
         6 * self.views + if self.shared_focal { 0 } else { k }
     }
+    fn k1(&self, k: usize) -> Option<usize> {
+        self.k1.then(|| 6 * self.views + self.focal_count() + k)
+    }
 }
+
+/// σ of the k1 prior.
+const K1_SIGMA: f64 = 0.2;
 
 /// Groups of landmarks solved together: pairs of mirror partners when the symmetry
 /// prior couples them, single landmarks otherwise.
@@ -1019,7 +1053,7 @@ fn total_cost(
             cost += 2.0 * huber_cost(e, config.huber);
         }
         let lf = (w.camera.focal_px / w.focal0).ln() / w.focal_sigma;
-        cost += lf * lf;
+        cost += lf * lf + (w.camera.k1 / K1_SIGMA).powi(2);
     }
     if let Some(m) = model_prior {
         let d = m.offsets(points, prior);
@@ -1101,6 +1135,7 @@ fn bundle_adjust(
     let layout = Layout {
         views: work.len(),
         shared_focal: config.shared_focal,
+        k1: config.estimate_k1,
     };
     if config.shared_focal && !work.is_empty() {
         // One focal length: start every view from their geometric mean.
@@ -1140,34 +1175,30 @@ fn bundle_adjust(
         let mut gb: Vec<DVector<f64>> =
             blocks.iter().map(|m| DVector::zeros(3 * m.len())).collect();
         for (k, w) in work.iter().enumerate() {
-            let idx: [usize; 7] = [
-                6 * k,
-                6 * k + 1,
-                6 * k + 2,
-                6 * k + 3,
-                6 * k + 4,
-                6 * k + 5,
-                layout.focal(k),
-            ];
+            // Camera-side parameter of each Jacobian column (k1's last, if estimated).
+            let mut idx: Vec<usize> = (6 * k..6 * k + 6).collect();
+            idx.push(layout.focal(k));
+            idx.extend(layout.k1(k));
+            let np = idx.len();
             for &(i, p) in &w.obs {
                 let Some((pixel, jc, jx)) = observation_jacobian(&w.camera, &points[i]) else {
                     continue;
                 };
                 let r = (pixel - p) / config.sigma_px;
                 let weight = huber_weight(r.norm(), config.huber);
-                let jc = jc / config.sigma_px;
+                let jc = jc.columns(0, np).into_owned() / config.sigma_px;
                 let jx = jx / config.sigma_px;
                 let (b, slot) = block_of[i];
-                let h_cc = weight * jc.transpose() * jc;
+                let h_cc = weight * jc.transpose() * &jc;
                 let g_c = weight * jc.transpose() * r;
-                for a in 0..7 {
+                for a in 0..np {
                     gc[idx[a]] += g_c[a];
-                    for bb in 0..7 {
+                    for bb in 0..np {
                         u[(idx[a], idx[bb])] += h_cc[(a, bb)];
                     }
                 }
                 let h_cx = weight * jc.transpose() * jx;
-                for a in 0..7 {
+                for a in 0..np {
                     for q in 0..3 {
                         wb[b][(idx[a], 3 * slot + q)] += h_cx[(a, q)];
                     }
@@ -1186,6 +1217,10 @@ fn bundle_adjust(
             let lf = (w.camera.focal_px / w.focal0).ln() / w.focal_sigma;
             u[(fi, fi)] += 1.0 / (w.focal_sigma * w.focal_sigma);
             gc[fi] += lf / w.focal_sigma;
+            if let Some(ki) = layout.k1(k) {
+                u[(ki, ki)] += 1.0 / (K1_SIGMA * K1_SIGMA);
+                gc[ki] += w.camera.k1 / (K1_SIGMA * K1_SIGMA);
+            }
         }
         for (b, members) in blocks.iter().enumerate() {
             if let Some(m) = &model_prior {
@@ -1250,11 +1285,12 @@ fn bundle_adjust(
             let mut cand_work = work.to_vec();
             for (k, w) in cand_work.iter_mut().enumerate() {
                 let d = |a: usize| step_c[6 * k + a];
-                w.camera = apply_increment(
+                w.camera = apply_increment_k1(
                     &w.camera,
                     Vector3::new(d(0), d(1), d(2)),
                     Vector3::new(d(3), d(4), d(5)),
                     step_c[layout.focal(k)],
+                    layout.k1(k).map_or(0.0, |i| step_c[i]),
                 );
             }
             let mut cand_points = points.to_vec();

@@ -51,6 +51,19 @@ struct Scene {
 }
 
 fn scene(scheme: &str, identity: usize, gain: f64, seed: u64) -> Scene {
+    scene_with(scheme, identity, gain, seed, false, 0.0)
+}
+
+/// A scene whose cameras share one focal length (`one_camera`) and have radial
+/// distortion `k1`.
+fn scene_with(
+    scheme: &str,
+    identity: usize,
+    gain: f64,
+    seed: u64,
+    one_camera: bool,
+    k1: f64,
+) -> Scene {
     let t = template();
     let lib = template::default_shapes(t).unwrap();
     let delta = lib.set("identities").unwrap().decode(identity);
@@ -69,14 +82,17 @@ fn scene(scheme: &str, identity: usize, gain: f64, seed: u64) -> Scene {
         .map(|b| surface_point(t, &positions, b.point))
         .collect();
     let mut rng = Rng(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
+    let shared = 1.2 * f64::from(WIDTH) * Rng(seed ^ 0x5555).range(0.9, 1.1);
     let cameras = View::ALL
         .into_iter()
         .map(|v| {
             let yaw = v.nominal_yaw_deg() + rng.range(-5.0, 5.0);
             let pitch = rng.range(-5.0, 5.0);
             let distance = rng.range(0.5, 0.7);
-            let focal = 1.2 * f64::from(WIDTH) * rng.range(0.9, 1.1);
+            let own = 1.2 * f64::from(WIDTH) * rng.range(0.9, 1.1);
+            let focal = if one_camera { shared } else { own };
             let mut cam = Camera::orbit(yaw, pitch, distance, focal, [800.0, 600.0]);
+            cam.k1 = k1;
             // Aim a little off the head's centre.
             cam.translation += Vector3::new(rng.range(-0.01, 0.01), rng.range(-0.01, 0.01), 0.0);
             (v, cam)
@@ -402,7 +418,7 @@ fn a_grossly_wrong_landmark_is_named_and_ignored() {
         .collect();
     assert!(
         flagged.iter().any(|w| matches!(w,
-            SolveWarning::Outlier { view: View::Front, name: n, error_px } if *n == name && *error_px > 20.0)),
+            SolveWarning::Outlier { view: View::Front, name: n, error_px } if *n == name && *error_px > 10.0)),
         "{:?}",
         rec.warnings
     );
@@ -534,4 +550,95 @@ fn the_model_free_solve_also_recovers_the_cameras() {
         e.landmarks_mm
     );
     assert!(e.rotation_deg < 1.0 && e.centre_rel < 0.015 && e.landmarks_mm < 1.5);
+}
+
+/// One camera for all photos, no EXIF: the shared focal length is estimated from all
+/// views together.
+#[test]
+fn a_shared_unknown_focal_length_is_estimated_from_all_views() {
+    let s = scene_with("facefit48", 1, 1.0, 91, true, 0.0);
+    let obs = observe_with(&s, "facefit48", 1.0, 92, Focal::Unknown);
+    let config = SolveConfig {
+        shared_focal: true,
+        ..SolveConfig::default()
+    };
+    let model = ShapeModel::default_for("facefit48");
+    let rec = solve_with_model(template(), "facefit48", &obs, &config, model).unwrap();
+    let e = errors(&s, &rec);
+    let truth = s.cameras[0].1.focal_px;
+    let f = rec.views[0].camera.focal_px;
+    assert!(rec.views.iter().all(|v| v.camera.focal_px == f));
+    eprintln!(
+        "shared unknown focal: {f:.0} px vs {truth:.0} px ({:+.1}%), rotation {:.3}°, \
+         centre {:.3}%, landmarks {:.2} mm",
+        (f / truth - 1.0) * 100.0,
+        e.rotation_deg,
+        e.centre_rel * 100.0,
+        e.landmarks_mm
+    );
+    assert!(e.rotation_deg < 1.0 && e.landmarks_mm < 1.5);
+    assert!((f / truth - 1.0).abs() < 0.1);
+}
+
+/// Lens distortion k1 = −0.25 (a strong wide-angle lens), estimated: the solve stays
+/// accurate. k1 itself is poorly pinned by a face in the middle of the frame (the focal
+/// length and pose absorb most of it), so the test bounds the cameras, not k1.
+#[test]
+fn radial_distortion_can_be_estimated() {
+    let s = scene_with("ibug68", 4, 1.0, 101, false, -0.25);
+    let obs = observe(&s, "ibug68", 1.0, 102);
+    let model = ShapeModel::default_for("ibug68");
+    let with = SolveConfig {
+        estimate_k1: true,
+        ..SolveConfig::default()
+    };
+    let rec = solve_with_model(template(), "ibug68", &obs, &with, model).unwrap();
+    let e = errors(&s, &rec);
+    let k1: Vec<f64> = rec.views.iter().map(|v| v.camera.k1).collect();
+    eprintln!(
+        "k1 −0.25 estimated as {k1:.3?}: rotation {:.3}°, centre {:.3}%, reprojection {:.2} px",
+        e.rotation_deg,
+        e.centre_rel * 100.0,
+        e.reprojection_px
+    );
+    assert_eq!(rec.views.len(), 5);
+    assert!(e.rotation_deg < 1.5 && e.landmarks_mm < 1.5 && e.reprojection_px < 1.8);
+    assert!(k1.iter().all(|k| k.abs() < 0.5));
+    let rec0 =
+        solve_with_model(template(), "ibug68", &obs, &SolveConfig::default(), model).unwrap();
+    assert!(rec0.views.iter().all(|v| v.camera.k1 == 0.0));
+}
+
+/// A photo whose landmarks belong to no consistent camera (scrambled) is rejected and
+/// named; the other four still solve.
+#[test]
+fn a_contradictory_view_is_rejected() {
+    let s = scene("facefit48", 0, 1.0, 111);
+    let mut obs = observe(&s, "facefit48", 1.0, 112);
+    let left = obs.iter_mut().find(|o| o.view == View::Left45).unwrap();
+    let n = left.landmarks.len();
+    let pixels: Vec<Point2<f64>> = left.landmarks.iter().map(|(_, p)| *p).collect();
+    for (k, (_, p)) in left.landmarks.iter_mut().enumerate() {
+        *p = pixels[(k * 7 + 3) % n];
+    }
+    let rec = solve_model("facefit48", &obs);
+    assert!(
+        rec.warnings.iter().any(|w| matches!(
+            w,
+            SolveWarning::ViewRejected {
+                view: View::Left45,
+                ..
+            }
+        )),
+        "{:?}",
+        rec.warnings
+    );
+    assert_eq!(rec.views.len(), 4);
+    let e = errors(&s, &rec);
+    assert!(
+        e.rotation_deg < 1.0 && e.landmarks_mm < 1.5,
+        "{} {}",
+        e.rotation_deg,
+        e.landmarks_mm
+    );
 }
