@@ -1045,6 +1045,7 @@ fn total_cost(
     sigma_g: f64,
     config: &SolveConfig,
     model_prior: Option<&ModelPrior>,
+    mirror: &Mirror,
 ) -> f64 {
     let mut cost = 0.0;
     for w in work {
@@ -1067,7 +1068,7 @@ fn total_cost(
             && model_prior.is_none()
             && let Some(j) = Some(landmarks[i].mirror.unwrap_or(i)).filter(|&j| observed[j])
         {
-            let r = mirror(&points[i]) - points[j];
+            let r = mirror.apply(&points[i]) - points[j];
             // Each pair is counted from both ends; midline points once.
             let half = if j == i { 1.0 } else { 0.5 };
             cost += half * config.symmetry_weight * r.norm_squared() / (sigma_g * sigma_g);
@@ -1092,8 +1093,60 @@ impl ModelPrior {
     }
 }
 
-fn mirror(p: &Point3<f64>) -> Point3<f64> {
-    Point3::new(-p.x, p.y, p.z)
+/// The reflection across the mid-sagittal plane fitted to the current landmarks
+/// (SPEC §5.3): X ↦ M X + c with M = I − 2nnᵀ, c = 2 d n, n the mean direction from
+/// right to left partners and d placing the plane through the pairs' midpoints and the
+/// midline landmarks. Held fixed within one LM iteration.
+#[derive(Debug, Clone, Copy)]
+struct Mirror {
+    m: Matrix3<f64>,
+    c: Vector3<f64>,
+}
+
+impl Mirror {
+    fn fit(
+        points: &[Point3<f64>],
+        landmarks: &[crate::landmarks::LandmarkDef],
+        observed: &[bool],
+    ) -> Mirror {
+        let mut normal = Vector3::zeros();
+        let mut centre = Vector3::zeros();
+        let mut count = 0.0;
+        for (i, l) in landmarks.iter().enumerate().filter(|&(i, _)| observed[i]) {
+            match l.mirror {
+                Some(j) if j != i && observed[j] => {
+                    // Orient every pair the same way (toward +x of the frame).
+                    let d = points[i] - points[j];
+                    normal += if d.x >= 0.0 { d } else { -d };
+                    centre += (points[i].coords + points[j].coords) / 2.0;
+                    count += 1.0;
+                }
+                Some(_) => {}
+                None => {
+                    centre += points[i].coords;
+                    count += 1.0;
+                }
+            }
+        }
+        let n = if normal.norm() > 0.0 {
+            normal.normalize()
+        } else {
+            Vector3::x()
+        };
+        let d = if count > 0.0 {
+            n.dot(&(centre / count))
+        } else {
+            0.0
+        };
+        Mirror {
+            m: Matrix3::identity() - 2.0 * n * n.transpose(),
+            c: 2.0 * d * n,
+        }
+    }
+
+    fn apply(&self, p: &Point3<f64>) -> Point3<f64> {
+        Point3::from(self.m * p.coords + self.c)
+    }
 }
 
 /// Levenberg–Marquardt bundle adjustment with the landmark blocks eliminated. Returns
@@ -1147,20 +1200,23 @@ fn bundle_adjust(
     }
     let c = layout.len();
     let inv_sg2 = 1.0 / (sigma_g * sigma_g);
-    let mut cost = total_cost(
-        work,
-        points,
-        prior,
-        landmarks,
-        &observed,
-        sigma_g,
-        config,
-        model_prior.as_ref(),
-    );
     let mut mu = 1e-4;
     let mut iterations = 0;
     while iterations < config.max_iterations {
         iterations += 1;
+        // The mirror plane follows the landmarks; within an iteration it is fixed.
+        let mirror = Mirror::fit(points, landmarks, &observed);
+        let cost = total_cost(
+            work,
+            points,
+            prior,
+            landmarks,
+            &observed,
+            sigma_g,
+            config,
+            model_prior.as_ref(),
+            &mirror,
+        );
         // Normal equations: camera block u, landmark blocks v_b, coupling w_b.
         let mut u = DMatrix::<f64>::zeros(c, c);
         let mut gc = DVector::<f64>::zeros(c);
@@ -1245,6 +1301,7 @@ fn bundle_adjust(
                     points,
                     landmarks,
                     config.symmetry_weight * inv_sg2,
+                    &mirror,
                 );
             }
         }
@@ -1310,6 +1367,7 @@ fn bundle_adjust(
                 sigma_g,
                 config,
                 model_prior.as_ref(),
+                &mirror,
             );
             if cand_cost.is_finite() && cand_cost < cost {
                 let gain = (cost - cand_cost) / cost.max(1e-300);
@@ -1317,7 +1375,6 @@ fn bundle_adjust(
                     w.camera = cw.camera;
                 }
                 points.copy_from_slice(&cand_points);
-                cost = cand_cost;
                 mu = (mu * 0.3).max(1e-12);
                 accepted = gain > 1e-12;
                 break;
@@ -1340,17 +1397,25 @@ fn add_symmetry(
     points: &[Point3<f64>],
     landmarks: &[crate::landmarks::LandmarkDef],
     weight: f64,
+    mirror: &Mirror,
 ) {
-    let s = SMatrix::<f64, 3, 3>::from_diagonal(&Vector3::new(-1.0, 1.0, 1.0));
+    let s: SMatrix<f64, 3, 3> = mirror.m;
     match members {
         [i] if landmarks[*i].mirror.is_none_or(|j| j == *i) => {
-            // r = (S − I) X = (−2x, 0, 0).
-            let x = points[*i].x;
-            v[(0, 0)] += weight * 4.0;
-            g[0] += weight * 4.0 * x;
+            // r = S(X) − X = (M − I) X + c; ∂r/∂X = M − I.
+            let j = s - Matrix3::identity();
+            let r = mirror.apply(&points[*i]) - points[*i];
+            let h = j.transpose() * j;
+            let gr = j.transpose() * r;
+            for a in 0..3 {
+                for b in 0..3 {
+                    v[(a, b)] += weight * h[(a, b)];
+                }
+                g[a] += weight * gr[a];
+            }
         }
         [i, j] => {
-            let r = s * points[*i].coords - points[*j].coords;
+            let r = mirror.apply(&points[*i]) - points[*j];
             // ∂r/∂X_i = S, ∂r/∂X_j = −I.
             for a in 0..3 {
                 for b in 0..3 {

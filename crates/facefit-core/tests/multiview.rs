@@ -642,3 +642,57 @@ fn a_contradictory_view_is_rejected() {
         e.landmarks_mm
     );
 }
+
+/// The optional left/right symmetry prior (model-free solve): on a mirror-symmetric
+/// subject (the template itself) seen with 2 px noise, it makes the reconstructed
+/// landmarks more symmetric without hurting the cameras.
+#[test]
+fn the_symmetry_prior_symmetrises_the_landmarks() {
+    let t = template();
+    let s = scene("facefit48", 0, 0.0, 121);
+    let obs = observe(&s, "facefit48", 2.0, 122);
+    let landmarks = &t.scheme("facefit48").unwrap().scheme.landmarks;
+    // Measured in the truth's frame (the template's, symmetric about x = 0) after the
+    // best similarity, so the reconstruction's own frame does not count.
+    let asymmetry = |rec: &Reconstruction| {
+        let seen: Vec<usize> = (0..rec.points.len())
+            .filter(|&i| rec.observed[i] > 1)
+            .collect();
+        let align = Similarity::fit(
+            &seen.iter().map(|&i| rec.points[i]).collect::<Vec<_>>(),
+            &seen.iter().map(|&i| s.landmarks[i]).collect::<Vec<_>>(),
+        )
+        .unwrap();
+        let pairs: Vec<f64> = landmarks
+            .iter()
+            .enumerate()
+            .filter_map(|(i, l)| l.mirror.map(|j| (i, j)))
+            .filter(|&(i, j)| rec.observed[i] > 0 && rec.observed[j] > 0)
+            .map(|(i, j)| {
+                let (a, b) = (align.apply(&rec.points[i]), align.apply(&rec.points[j]));
+                (Point3::new(-a.x, a.y, a.z) - b).norm()
+            })
+            .collect();
+        pairs.iter().sum::<f64>() / pairs.len() as f64
+    };
+    let off = solve(t, "facefit48", &obs, &SolveConfig::default()).unwrap();
+    let on = solve(
+        t,
+        "facefit48",
+        &obs,
+        &SolveConfig {
+            symmetry_weight: 500.0,
+            ..SolveConfig::default()
+        },
+    )
+    .unwrap();
+    let (a_off, a_on) = (asymmetry(&off), asymmetry(&on));
+    eprintln!(
+        "mean mirror asymmetry: off {:.2} mm, on {:.2} mm",
+        a_off * 1e3,
+        a_on * 1e3
+    );
+    assert!(a_on < 0.8 * a_off, "{a_on} vs {a_off}");
+    let e = errors(&s, &on);
+    assert!(e.rotation_deg < 2.0 && e.landmarks_mm < 2.0);
+}
