@@ -5,6 +5,31 @@
 
 use exif::{Exif, In, Tag, Value};
 
+/// An RGB image in linear light (not sRGB), f32 per channel, rows top to bottom: what the
+/// fitting stages compute with (texture fusion samples and blends in linear light).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinearRgb {
+    pub width: u32,
+    pub height: u32,
+    /// `width × height` pixels, row-major.
+    pub pixels: Vec<[f32; 3]>,
+}
+
+impl LinearRgb {
+    /// A `width × height` image of one colour.
+    pub fn filled(width: u32, height: u32, colour: [f32; 3]) -> LinearRgb {
+        LinearRgb {
+            width,
+            height,
+            pixels: vec![colour; width as usize * height as usize],
+        }
+    }
+
+    pub fn get(&self, x: u32, y: u32) -> [f32; 3] {
+        self.pixels[y as usize * self.width as usize + x as usize]
+    }
+}
+
 /// The camera facts a photo's EXIF gives (each optional).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct PhotoMetadata {
