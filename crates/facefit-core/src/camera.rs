@@ -138,6 +138,19 @@ impl Camera {
         )
     }
 
+    /// The rasteriser's view of this camera for a `width × height` image (the rasteriser
+    /// has no lens distortion: k1 is ignored).
+    pub fn raster_view(&self, width: u32, height: u32) -> crate::raster::View {
+        crate::raster::View {
+            rotation: *self.rotation.matrix(),
+            translation: self.translation,
+            focal_px: self.focal_px,
+            principal: self.principal,
+            width,
+            height,
+        }
+    }
+
     /// The angle (degrees) between this camera's rotation and `other`'s.
     pub fn rotation_error_deg(&self, other: &Camera) -> f64 {
         rotation_angle(&(self.rotation * other.rotation.inverse())).to_degrees()

@@ -122,17 +122,6 @@ fn surface_point(t: &Template, positions: &[Point3<f64>], point: SurfacePoint) -
     }
 }
 
-fn raster_view(cam: &Camera) -> raster::View {
-    raster::View {
-        rotation: *cam.rotation.matrix(),
-        translation: cam.translation,
-        focal_px: cam.focal_px,
-        principal: cam.principal,
-        width: WIDTH,
-        height: HEIGHT,
-    }
-}
-
 /// What the photos say about the focal length.
 #[derive(Clone, Copy, PartialEq)]
 enum Focal {
@@ -174,7 +163,7 @@ fn observe_with(
         .cameras
         .iter()
         .map(|(view, cam)| {
-            let rv = raster_view(cam);
+            let rv = cam.raster_view(WIDTH, HEIGHT);
             let image = raster::rasterize(&scene.positions, &triangles, &rv, false).unwrap();
             let landmarks = scene
                 .landmarks
