@@ -1,9 +1,30 @@
-//! What a photo's EXIF metadata says about its camera (SPEC §5.2): the focal length in
-//! pixels, the orientation, and which camera took it (to decide whether views share a
-//! focal length). Parses bytes only; reading and re-encoding photos (which strips the
-//! metadata, as biometric data should be) is the shell's business.
+//! Photos as facefit receives them (SPEC §5.2).
+//!
+//! - [`decode`] turns an uploaded JPEG or PNG (bytes) into a [`LinearRgb`] for the fitting
+//!   stages: size limits are checked before anything large is allocated, the EXIF
+//!   orientation is applied, 16-bit samples keep their precision and greyscale, alpha and
+//!   CMYK inputs are normalised to RGB (with a [`PhotoWarning`] saying so).
+//! - [`strip_metadata`] and [`encode_png`] re-encode decoded pixels with no EXIF, GPS, XMP
+//!   or ICC data: photos of faces are biometric data, and what facefit stores must not
+//!   carry more about the person than the pixels.
+//! - [`PhotoMetadata`] is what a photo's EXIF says about its camera: the focal length in
+//!   pixels, the orientation, and which camera took it (to decide whether views share a
+//!   focal length).
+//!
+//! Everything here works on bytes in memory; the shell reads and writes the files.
+
+use std::fmt;
+use std::io::Cursor;
+use std::sync::OnceLock;
 
 use exif::{Exif, In, Tag, Value};
+use image::codecs::jpeg::JpegEncoder;
+use image::codecs::png::PngEncoder;
+use image::metadata::Orientation;
+use image::{
+    ColorType, DynamicImage, ExtendedColorType, ImageDecoder, ImageEncoder, ImageError,
+    ImageFormat, ImageReader,
+};
 
 /// An RGB image in linear light (not sRGB), f32 per channel, rows top to bottom: what the
 /// fitting stages compute with (texture fusion samples and blends in linear light).
@@ -27,6 +48,50 @@ impl LinearRgb {
 
     pub fn get(&self, x: u32, y: u32) -> [f32; 3] {
         self.pixels[y as usize * self.width as usize + x as usize]
+    }
+
+    /// Decodes 8-bit sRGB samples (`width × height` RGB triples, rows top to bottom) into
+    /// linear light with the exact IEC 61966-2-1 curve.
+    ///
+    /// # Panics
+    /// If `srgb.len()` is not `width × height × 3`.
+    pub fn from_srgb8(width: u32, height: u32, srgb: &[u8]) -> LinearRgb {
+        let expected = width as usize * height as usize * 3;
+        assert_eq!(
+            srgb.len(),
+            expected,
+            "a {width}×{height} RGB8 image has {expected} bytes, not {}",
+            srgb.len()
+        );
+        let table = srgb8_table();
+        LinearRgb {
+            width,
+            height,
+            pixels: srgb
+                .chunks_exact(3)
+                .map(|p| {
+                    [
+                        table[usize::from(p[0])],
+                        table[usize::from(p[1])],
+                        table[usize::from(p[2])],
+                    ]
+                })
+                .collect(),
+        }
+    }
+
+    /// The image as 8-bit sRGB (RGB triples, rows top to bottom): each channel clamped to
+    /// [0, 1] (NaN as 0), encoded with the exact sRGB curve and rounded to the nearest
+    /// code, so [`LinearRgb::from_srgb8`] followed by this gives the bytes back unchanged.
+    pub fn to_srgb8(&self) -> Vec<u8> {
+        let thresholds = srgb8_thresholds();
+        let mut out = Vec::with_capacity(self.pixels.len() * 3);
+        for p in &self.pixels {
+            for &c in p {
+                out.push(encode_srgb8(c, thresholds));
+            }
+        }
+        out
     }
 }
 
@@ -136,6 +201,596 @@ impl PhotoMetadata {
             && self.model == other.model
             && self.focal_mm.is_some()
             && self.focal_mm == other.focal_mm
+    }
+}
+
+/// The sRGB decoding curve (IEC 61966-2-1): an encoded value in [0, 1] to linear light.
+/// Exact piecewise form: `c / 12.92` up to 0.04045, `((c + 0.055) / 1.055)^2.4` above.
+/// Values outside [0, 1] follow the same pieces (no clamping).
+pub fn srgb_to_linear(c: f32) -> f32 {
+    srgb_to_linear_f64(f64::from(c)) as f32
+}
+
+/// The sRGB encoding curve (IEC 61966-2-1): linear light in [0, 1] to an encoded value.
+/// Exact piecewise form: `12.92 c` up to 0.0031308, `1.055 c^(1/2.4) − 0.055` above.
+/// Values outside [0, 1] follow the same pieces (no clamping).
+pub fn linear_to_srgb(c: f32) -> f32 {
+    let c = f64::from(c);
+    let encoded = if c <= 0.003_130_8 {
+        12.92 * c
+    } else {
+        1.055 * c.powf(1.0 / 2.4) - 0.055
+    };
+    encoded as f32
+}
+
+fn srgb_to_linear_f64(c: f64) -> f64 {
+    if c <= 0.040_45 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
+}
+
+/// Linear light of every 8-bit sRGB code.
+fn srgb8_table() -> &'static [f32; 256] {
+    static TABLE: OnceLock<[f32; 256]> = OnceLock::new();
+    TABLE.get_or_init(|| std::array::from_fn(|i| srgb_to_linear_f64(i as f64 / 255.0) as f32))
+}
+
+/// Linear light of every 16-bit sRGB code (256 KiB, built on first use).
+fn srgb16_table() -> &'static [f32] {
+    static TABLE: OnceLock<Vec<f32>> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..=u16::MAX)
+            .map(|i| srgb_to_linear_f64(f64::from(i) / 65535.0) as f32)
+            .collect()
+    })
+}
+
+/// `thresholds[k - 1]` is the linear value from which 8-bit code `k` is the nearest one:
+/// the linear image of the midpoint between codes `k − 1` and `k`.
+fn srgb8_thresholds() -> &'static [f32; 255] {
+    static TABLE: OnceLock<[f32; 255]> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        std::array::from_fn(|i| srgb_to_linear_f64((i as f64 + 0.5) / 255.0) as f32)
+    })
+}
+
+fn encode_srgb8(c: f32, thresholds: &[f32; 255]) -> u8 {
+    // NaN compares false everywhere: it lands on code 0, like negative values.
+    thresholds.partition_point(|&t| t <= c) as u8
+}
+
+/// How big an uploaded photo may be. Checked before the pixels are decoded, so a small
+/// file claiming a huge image (a decompression bomb) costs nothing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PhotoLimits {
+    /// File size in bytes (default 40 MiB).
+    pub max_bytes: usize,
+    /// Width × height (default 50 megapixels).
+    pub max_pixels: u64,
+    /// Longest side in pixels (default 12 000).
+    pub max_side: u32,
+}
+
+impl Default for PhotoLimits {
+    fn default() -> PhotoLimits {
+        PhotoLimits {
+            max_bytes: 40 * 1024 * 1024,
+            max_pixels: 50_000_000,
+            max_side: 12_000,
+        }
+    }
+}
+
+impl PhotoLimits {
+    /// The most memory the decoder may ask for: the largest allowed image at 16-bit RGBA.
+    fn decoder_allocation(&self) -> u64 {
+        self.max_pixels.saturating_mul(8)
+    }
+}
+
+/// The file formats facefit accepts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PhotoFormat {
+    Jpeg,
+    Png,
+}
+
+impl PhotoFormat {
+    /// The media type, as an HTTP response declares it.
+    pub fn mime_type(self) -> &'static str {
+        match self {
+            PhotoFormat::Jpeg => "image/jpeg",
+            PhotoFormat::Png => "image/png",
+        }
+    }
+
+    fn image_format(self) -> ImageFormat {
+        match self {
+            PhotoFormat::Jpeg => ImageFormat::Jpeg,
+            PhotoFormat::Png => ImageFormat::Png,
+        }
+    }
+}
+
+impl fmt::Display for PhotoFormat {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            PhotoFormat::Jpeg => "JPEG",
+            PhotoFormat::Png => "PNG",
+        })
+    }
+}
+
+/// Something about a photo that was decoded anyway but that the person uploading it may
+/// want to know (it can affect the fit or the texture).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PhotoWarning {
+    /// 16 bits per channel: decoded at full precision.
+    SixteenBit,
+    /// No colour: the grey level was copied to red, green and blue.
+    Greyscale,
+    /// A CMYK or YCCK JPEG, converted to RGB by the decoder without colour management.
+    Cmyk,
+    /// The EXIF orientation (2–8) was applied to the pixels.
+    Rotated { orientation: u16 },
+    /// An alpha channel, which was dropped (not composited).
+    HasAlpha,
+    /// An embedded colour profile that does not name itself sRGB: ignored, the pixels are
+    /// read as sRGB.
+    NonSrgbProfile,
+}
+
+impl fmt::Display for PhotoWarning {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            PhotoWarning::SixteenBit => {
+                f.write_str("The photo has 16 bits per channel; it was decoded at full precision.")
+            }
+            PhotoWarning::Greyscale => f.write_str(
+                "The photo is greyscale, so the head's texture will have no colour; \
+                 upload a colour photo for a coloured texture.",
+            ),
+            PhotoWarning::Cmyk => f.write_str(
+                "The photo is a CMYK JPEG (a print colour model); it was converted to RGB \
+                 without colour management, so colours may be off. Export it as an RGB \
+                 JPEG for faithful colours.",
+            ),
+            PhotoWarning::Rotated { orientation } => write!(
+                f,
+                "The photo's EXIF orientation {orientation} was applied: its pixels were {} \
+                 to display upright.",
+                orientation_description(*orientation)
+            ),
+            PhotoWarning::HasAlpha => f.write_str(
+                "The photo has a transparency (alpha) channel; it was ignored, so \
+                 transparent areas show whatever colour is stored under them.",
+            ),
+            PhotoWarning::NonSrgbProfile => f.write_str(
+                "The photo embeds a colour profile other than sRGB (for example Display \
+                 P3 or Adobe RGB); it was read as sRGB, so colours may be slightly off.",
+            ),
+        }
+    }
+}
+
+fn orientation_description(orientation: u16) -> &'static str {
+    match orientation {
+        2 => "mirrored left to right",
+        3 => "rotated by 180°",
+        4 => "mirrored top to bottom",
+        5 => "rotated 90° clockwise and mirrored left to right",
+        6 => "rotated 90° clockwise",
+        7 => "rotated 90° counter-clockwise and mirrored left to right",
+        8 => "rotated 90° counter-clockwise",
+        _ => "left as stored",
+    }
+}
+
+/// Why a photo was refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum PhotoError {
+    #[error("the photo is empty (0 bytes); upload the image file itself")]
+    Empty,
+    #[error(
+        "the photo is {} ({bytes} bytes), more than the limit of {}; \
+         upload a smaller or more compressed file",
+        size_text(*bytes),
+        size_text(*max)
+    )]
+    TooLarge { bytes: usize, max: usize },
+    #[error(
+        "the photo is {width}×{height} = {} pixels, more than the limit of {max} pixels; \
+         downscale it and upload it again",
+        u64::from(*width) * u64::from(*height)
+    )]
+    TooManyPixels { width: u32, height: u32, max: u64 },
+    #[error(
+        "the photo is {width}×{height} pixels; neither side may exceed {max} pixels, \
+         so downscale it and upload it again"
+    )]
+    SideTooLong { width: u32, height: u32, max: u32 },
+    #[error("the photo's header says it is {width}×{height} pixels: it has no pixels to use")]
+    NoPixels { width: u32, height: u32 },
+    #[error(
+        "the file is not a JPEG or PNG photo{}; convert it to JPEG or PNG and upload it again",
+        match detected { Some(name) => format!(" (it looks like {name})"), None => String::new() }
+    )]
+    UnsupportedFormat {
+        /// What the file looks like instead, when recognisable ("HEIC", "WebP", …).
+        detected: Option<String>,
+    },
+    #[error(
+        "the {format} photo uses a feature facefit cannot decode ({message}); \
+         re-save it as a standard 8-bit JPEG or PNG"
+    )]
+    UnsupportedFeature {
+        format: PhotoFormat,
+        message: String,
+    },
+    /// The file is damaged or truncated; the decoder's own message.
+    #[error("the photo is damaged or incomplete ({0}); upload the original file again")]
+    Corrupt(String),
+    #[error(
+        "decoding the photo would need more memory than facefit allows ({0}); \
+         downscale it and upload it again"
+    )]
+    DecoderLimit(String),
+    /// Re-encoding decoded pixels failed (a facefit bug rather than a problem with the photo).
+    #[error("could not re-encode the photo: {0}")]
+    Encode(String),
+}
+
+/// A file size as people read it: bytes below 1 MiB, MiB with one decimal above.
+fn size_text(bytes: usize) -> String {
+    const MIB: usize = 1024 * 1024;
+    if bytes < MIB {
+        format!("{bytes} bytes")
+    } else {
+        format!("{:.1} MiB", bytes as f64 / MIB as f64)
+    }
+}
+
+impl PhotoError {
+    fn from_decoder(error: ImageError, format: PhotoFormat) -> PhotoError {
+        match error {
+            ImageError::Unsupported(e) => PhotoError::UnsupportedFeature {
+                format,
+                message: e.to_string(),
+            },
+            ImageError::Limits(e) => PhotoError::DecoderLimit(e.to_string()),
+            ImageError::IoError(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => {
+                PhotoError::Corrupt(format!("the {format} data ends early: {e}"))
+            }
+            other => PhotoError::Corrupt(other.to_string()),
+        }
+    }
+}
+
+/// A decoded photo, ready for the fitting stages.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Photo {
+    /// The pixels in linear light, upright (EXIF orientation applied: for orientations
+    /// 5–8 width and height are those of the stored image swapped).
+    pub image: LinearRgb,
+    /// The EXIF camera facts; `orientation` is the one that was applied.
+    pub metadata: PhotoMetadata,
+    pub format: PhotoFormat,
+    pub warnings: Vec<PhotoWarning>,
+}
+
+/// Decodes an uploaded JPEG or PNG into linear light.
+///
+/// Checked in order, before the pixel buffer is allocated: the file size, the format, then
+/// the dimensions the header claims (against `limits` and, as a second guard, the image
+/// decoder's own limits). The EXIF orientation is applied, 16-bit samples are converted
+/// without passing through 8 bits, greyscale is copied to RGB, alpha is dropped and CMYK
+/// JPEGs arrive as RGB (the JPEG decoder converts them); each of these adds a warning.
+/// Damaged or truncated files give [`PhotoError::Corrupt`], never a panic.
+pub fn decode(bytes: &[u8], limits: &PhotoLimits) -> Result<Photo, PhotoError> {
+    let upright = decode_upright(bytes, limits)?;
+    Ok(Photo {
+        image: to_linear(&upright.image),
+        metadata: upright.metadata,
+        format: upright.format,
+        warnings: upright.warnings,
+    })
+}
+
+/// Re-encodes decoded pixels as an 8-bit RGB PNG: lossless for 8-bit content and with no
+/// chunks besides IHDR, IDAT and IEND (no text, EXIF, ICC, gamma or time). What the service
+/// stores.
+///
+/// # Panics
+/// If the image has no pixels (a zero width or height) or `pixels.len()` is not
+/// `width × height`.
+pub fn encode_png(image: &LinearRgb) -> Vec<u8> {
+    assert_eq!(
+        image.pixels.len(),
+        image.width as usize * image.height as usize,
+        "a {}×{} image has {} pixels",
+        image.width,
+        image.height,
+        image.width as usize * image.height as usize
+    );
+    let mut out = Vec::new();
+    PngEncoder::new(&mut out)
+        .write_image(
+            &image.to_srgb8(),
+            image.width,
+            image.height,
+            ExtendedColorType::Rgb8,
+        )
+        .expect("a non-empty RGB8 image always encodes as PNG");
+    out
+}
+
+/// A sanitised copy of an uploaded photo, re-encoded from its decoded, upright pixels so
+/// that no EXIF (GPS, camera serial, time), XMP, IPTC or ICC data survives. A JPEG stays a
+/// JPEG (quality 92, so a copy of a copy slowly loses detail); a PNG stays a lossless PNG
+/// with its own sample format (16-bit, greyscale and alpha are kept). The copy needs no
+/// orientation tag: its pixels are already upright.
+pub fn strip_metadata(bytes: &[u8], limits: &PhotoLimits) -> Result<Vec<u8>, PhotoError> {
+    let upright = decode_upright(bytes, limits)?;
+    let mut out = Vec::new();
+    let written = match upright.format {
+        PhotoFormat::Png => upright.image.write_with_encoder(PngEncoder::new(&mut out)),
+        PhotoFormat::Jpeg => upright
+            .image
+            .write_with_encoder(JpegEncoder::new_with_quality(&mut out, 92)),
+    };
+    written.map_err(|e| PhotoError::Encode(e.to_string()))?;
+    Ok(out)
+}
+
+/// A decoded photo in the file's own sample format, orientation applied.
+struct Upright {
+    image: DynamicImage,
+    format: PhotoFormat,
+    metadata: PhotoMetadata,
+    warnings: Vec<PhotoWarning>,
+}
+
+fn decode_upright(bytes: &[u8], limits: &PhotoLimits) -> Result<Upright, PhotoError> {
+    if bytes.is_empty() {
+        return Err(PhotoError::Empty);
+    }
+    if bytes.len() > limits.max_bytes {
+        return Err(PhotoError::TooLarge {
+            bytes: bytes.len(),
+            max: limits.max_bytes,
+        });
+    }
+    let format = sniff_format(bytes)?;
+    let fail = |e: ImageError| PhotoError::from_decoder(e, format);
+
+    // The reader's allocation limit reaches the PNG decoder's own buffers (rows, colour
+    // profile, text); the side limits are set once the header has been read, so an
+    // oversized photo is refused with its dimensions rather than a generic limit error.
+    let mut decoder_limits = image::Limits::default();
+    decoder_limits.max_image_width = None;
+    decoder_limits.max_image_height = None;
+    decoder_limits.max_alloc = Some(limits.decoder_allocation());
+    let mut reader = ImageReader::with_format(Cursor::new(bytes), format.image_format());
+    reader.limits(decoder_limits.clone());
+    let mut decoder = reader.into_decoder().map_err(fail)?;
+
+    let (width, height) = decoder.dimensions();
+    check_dimensions(width, height, limits)?;
+    decoder_limits.max_image_width = Some(limits.max_side);
+    decoder_limits.max_image_height = Some(limits.max_side);
+    decoder.set_limits(decoder_limits).map_err(fail)?;
+    // `from_decoder` allocates `total_bytes` without consulting `max_alloc`: check it here.
+    if decoder.total_bytes() > limits.decoder_allocation() {
+        return Err(PhotoError::TooManyPixels {
+            width,
+            height,
+            max: limits.max_pixels,
+        });
+    }
+
+    let mut warnings = Vec::new();
+    let colour = decoder.color_type();
+    if matches!(
+        colour,
+        ColorType::L16 | ColorType::La16 | ColorType::Rgb16 | ColorType::Rgba16
+    ) {
+        warnings.push(PhotoWarning::SixteenBit);
+    }
+    if matches!(
+        colour,
+        ColorType::L8 | ColorType::La8 | ColorType::L16 | ColorType::La16
+    ) {
+        warnings.push(PhotoWarning::Greyscale);
+    }
+    if colour.has_alpha() {
+        warnings.push(PhotoWarning::HasAlpha);
+    }
+    if format == PhotoFormat::Jpeg && jpeg_component_count(bytes) == Some(4) {
+        warnings.push(PhotoWarning::Cmyk);
+    }
+    if let Ok(Some(profile)) = decoder.icc_profile()
+        && !names_srgb(&profile)
+    {
+        warnings.push(PhotoWarning::NonSrgbProfile);
+    }
+
+    // One orientation for the pixels and for the metadata (whose `focal_px` depends on
+    // it): kamadak-exif's reading, or the decoder's when kamadak-exif found none.
+    let mut metadata = PhotoMetadata::read(bytes);
+    if metadata.orientation.is_none() {
+        metadata.orientation = decoder
+            .orientation()
+            .ok()
+            .map(|o| u16::from(o.to_exif()))
+            .filter(|&o| o != 1);
+    }
+    let orientation = metadata.orientation.unwrap_or(1);
+
+    let mut image = DynamicImage::from_decoder(decoder).map_err(fail)?;
+    if let Some(transform) = u8::try_from(orientation)
+        .ok()
+        .and_then(Orientation::from_exif)
+        .filter(|&t| t != Orientation::NoTransforms)
+    {
+        image.apply_orientation(transform);
+        warnings.push(PhotoWarning::Rotated { orientation });
+    }
+    Ok(Upright {
+        image,
+        format,
+        metadata,
+        warnings,
+    })
+}
+
+fn sniff_format(bytes: &[u8]) -> Result<PhotoFormat, PhotoError> {
+    // HEIF (HEIC is the iPhone default) is not among the image crate's signatures: an ISO
+    // media file whose `ftyp` box names a HEIF brand.
+    if bytes.len() >= 12 && &bytes[4..8] == b"ftyp" {
+        let detected = match &bytes[8..12] {
+            b"heic" | b"heix" | b"hevc" | b"heim" | b"heis" => Some("HEIC"),
+            b"mif1" | b"msf1" => Some("HEIF"),
+            _ => None,
+        };
+        if let Some(name) = detected {
+            return Err(PhotoError::UnsupportedFormat {
+                detected: Some(name.into()),
+            });
+        }
+    }
+    match image::guess_format(bytes) {
+        Ok(ImageFormat::Jpeg) => Ok(PhotoFormat::Jpeg),
+        Ok(ImageFormat::Png) => Ok(PhotoFormat::Png),
+        Ok(other) => Err(PhotoError::UnsupportedFormat {
+            detected: Some(format_name(other)),
+        }),
+        Err(_) => Err(PhotoError::UnsupportedFormat { detected: None }),
+    }
+}
+
+fn format_name(format: ImageFormat) -> String {
+    match format {
+        ImageFormat::Gif => "GIF".into(),
+        ImageFormat::WebP => "WebP".into(),
+        ImageFormat::Tiff => "TIFF".into(),
+        ImageFormat::Bmp => "BMP".into(),
+        ImageFormat::Avif => "AVIF".into(),
+        ImageFormat::Ico => "ICO".into(),
+        ImageFormat::OpenExr => "OpenEXR".into(),
+        ImageFormat::Hdr => "Radiance HDR".into(),
+        ImageFormat::Qoi => "QOI".into(),
+        other => format!("{other:?}"),
+    }
+}
+
+fn check_dimensions(width: u32, height: u32, limits: &PhotoLimits) -> Result<(), PhotoError> {
+    if width == 0 || height == 0 {
+        return Err(PhotoError::NoPixels { width, height });
+    }
+    if u64::from(width) * u64::from(height) > limits.max_pixels {
+        return Err(PhotoError::TooManyPixels {
+            width,
+            height,
+            max: limits.max_pixels,
+        });
+    }
+    if width > limits.max_side || height > limits.max_side {
+        return Err(PhotoError::SideTooLong {
+            width,
+            height,
+            max: limits.max_side,
+        });
+    }
+    Ok(())
+}
+
+/// The number of colour components in a JPEG's frame header (1 grey, 3 YCbCr or RGB,
+/// 4 CMYK or YCCK), `None` when no frame header precedes the first scan.
+fn jpeg_component_count(bytes: &[u8]) -> Option<u8> {
+    let mut at = 2; // after SOI
+    loop {
+        // Markers may be preceded by any number of 0xFF fill bytes.
+        if *bytes.get(at)? != 0xFF {
+            return None;
+        }
+        while *bytes.get(at)? == 0xFF {
+            at += 1;
+        }
+        let marker = *bytes.get(at)?;
+        at += 1;
+        match marker {
+            // Markers without a length: TEM, RSTn, SOI.
+            0x01 | 0xD0..=0xD8 => continue,
+            // SOF0–SOF15 except DHT (C4), JPG (C8) and DAC (CC): length, precision,
+            // height, width, then the component count.
+            0xC0..=0xCF if !matches!(marker, 0xC4 | 0xC8 | 0xCC) => {
+                return bytes.get(at + 7).copied();
+            }
+            // Start of scan or end of image before any frame header.
+            0xDA | 0xD9 => return None,
+            _ => {
+                let length = u16::from_be_bytes([*bytes.get(at)?, *bytes.get(at + 1)?]);
+                at += usize::from(length);
+            }
+        }
+    }
+}
+
+/// Whether an ICC profile calls itself sRGB in its description (ASCII in version 2
+/// profiles, UTF-16BE in version 4 ones).
+fn names_srgb(profile: &[u8]) -> bool {
+    const UTF16: &[u8] = b"\0s\0R\0G\0B";
+    profile.windows(4).any(|w| w == b"sRGB") || profile.windows(UTF16.len()).any(|w| w == UTF16)
+}
+
+/// Linear RGB from any decoded sample format: tables for 8 and 16 bits (16-bit samples go
+/// straight to f32, keeping their precision), grey copied to the three channels, alpha
+/// dropped.
+fn to_linear(image: &DynamicImage) -> LinearRgb {
+    let (table8, table16) = (srgb8_table(), srgb16_table());
+    let t8 = |v: u8| table8[usize::from(v)];
+    let t16 = |v: u16| table16[usize::from(v)];
+    let pixels = match image {
+        DynamicImage::ImageRgb8(b) => samples_to_linear(b.as_raw(), 3, t8),
+        DynamicImage::ImageRgba8(b) => samples_to_linear(b.as_raw(), 4, t8),
+        DynamicImage::ImageLuma8(b) => samples_to_linear(b.as_raw(), 1, t8),
+        DynamicImage::ImageLumaA8(b) => samples_to_linear(b.as_raw(), 2, t8),
+        DynamicImage::ImageRgb16(b) => samples_to_linear(b.as_raw(), 3, t16),
+        DynamicImage::ImageRgba16(b) => samples_to_linear(b.as_raw(), 4, t16),
+        DynamicImage::ImageLuma16(b) => samples_to_linear(b.as_raw(), 1, t16),
+        DynamicImage::ImageLumaA16(b) => samples_to_linear(b.as_raw(), 2, t16),
+        // Float images do not come out of the JPEG or PNG decoders; convert generically.
+        other => samples_to_linear(other.to_rgb32f().as_raw(), 3, srgb_to_linear),
+    };
+    LinearRgb {
+        width: image.width(),
+        height: image.height(),
+        pixels,
+    }
+}
+
+/// Interleaved samples with `channels` per pixel (1 grey, 2 grey + alpha, 3 RGB, 4 RGBA)
+/// to linear RGB pixels through `linear`.
+fn samples_to_linear<T: Copy>(
+    samples: &[T],
+    channels: usize,
+    linear: impl Fn(T) -> f32,
+) -> Vec<[f32; 3]> {
+    let pixels = samples.chunks_exact(channels);
+    if channels >= 3 {
+        pixels
+            .map(|p| [linear(p[0]), linear(p[1]), linear(p[2])])
+            .collect()
+    } else {
+        pixels
+            .map(|p| {
+                let l = linear(p[0]);
+                [l, l, l]
+            })
+            .collect()
     }
 }
 
