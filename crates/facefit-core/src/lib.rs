@@ -20,6 +20,7 @@ pub mod raster;
 pub mod rbf;
 pub mod regions;
 pub mod template;
+pub mod texture;
 
 pub use error::{ImportError, ImportErrorKind, ImportLimits, Location};
 pub use mesh::{Imported, Material, Mesh, MeshError, MeshStats, MorphTarget, Part, SourceObject};

@@ -1,0 +1,494 @@
+//! Texture fusion (SPEC §6): the photos of a person, with their solved cameras, become
+//! one texture over the skin atlas of the deformed head.
+//!
+//! How [`fuse`] works:
+//! 1. **Atlas.** The textured triangles are rasterised in UV space over the texture
+//!    ([`UvMode::Template`]: the mesh's UVs; [`UvMode::Cylindrical`]: a cylindrical map,
+//!    SPEC §6.1a), so every texel centre inside a UV island knows its
+//!    triangle and barycentrics, hence its 3D point `p` and normal `n` on the deformed
+//!    surface (normals: area-weighted per position over the textured triangles).
+//! 2. **Valid texels per view.** A texel is valid in view k when `p` projects inside the
+//!    photo minus `border_px`, faces the camera (`n·(C_k − p) > 0`) and passes the
+//!    z-buffer test against the whole deformed mesh (every part occludes, eyes and teeth
+//!    included) rendered from camera k: [`raster::Raster::is_visible`] with a tolerance of
+//!    0.005 × the head's largest extent plus its slope-scaled bias. The z-buffer ignores
+//!    the camera's radial distortion (the colour sample does not).
+//! 3. **Weights.** `w_k = c_k^β · F_k`, with the positional certainty
+//!    `c_k = n·(C_k − p)/‖C_k − p‖` and the feather `F_k = smoothstep(0, d_f, dist_k)`,
+//!    where `dist_k` is the chamfer distance in texels to the nearest island texel that
+//!    is *not* valid in view k (silhouette, occlusion edge, image border). Gutter texels
+//!    are no boundary: a view's weight does not fade at UV seams.
+//! 4. **Gains.** With `gain_compensation`, one gain per view and channel is fitted on
+//!    the texels two views see (weight `min(w_k, w_l)`), see `gain.rs`; the median gain
+//!    is 1, so the majority of photos keeps its exposure.
+//! 5. **Multiband blend** (Burt & Adelson 1983, SPEC §6.3). Per view, the gained
+//!    samples form a texture `T_k`, push-pull filled where the view is not valid (no
+//!    dark halos); its Laplacian pyramid is blended with the Gaussian pyramid of the
+//!    normalised weight `W̃_k = w_k / Σ w`, band by band, and the pyramid collapsed.
+//!    Views are added one at a time to running numerator/denominator pyramids.
+//! 6. **Holes and gutter.** Island texels with `Σ w < 1e-3` ([`HOLE_WEIGHT`]) are holes,
+//!    filled by push-pull from the seen texels, which also gives everything outside the
+//!    islands a smooth background; then the islands are dilated by `dilate` texels into
+//!    the gutter (each gutter texel repeats the island texel it grew from), so bilinear
+//!    and mip-mapped lookups at island edges stay on the island's colours.
+//!
+//! Memory (N² texels, K views, 4-byte floats), at the peak — adding a view to the
+//! blend: the texel map 12 B/texel, the feathers 2K B, `Σ w` 4 B, the provenance 2 B,
+//! the running numerator/denominator pyramids 16 × 4/3 ≈ 21 B, the view's texture and
+//! weight 16 B and the pyramid step's temporaries about 10 B: ≈ (65 + 2K) B/texel. With
+//! 5 views that is about 80 MB at 1024², 315 MB at 2048² and 1.3 GB at 4096²; before
+//! that, while valid texels are found, one view's z-buffer (20 B per photo pixel) is
+//! held. Never more than one view's pyramid exists at a time.
+//!
+//! Everything runs on one thread in a fixed order: the result depends only on the input.
+
+mod atlas;
+mod fusion;
+mod gain;
+mod grid;
+
+use std::fmt;
+
+use nalgebra::Point3;
+
+use crate::camera::Camera;
+use crate::mesh::{Mesh, MeshError};
+use crate::photo::LinearRgb;
+use crate::raster::{self, RasterError};
+use crate::template::{PartKind, Template};
+
+pub use atlas::UvAtlas;
+
+/// Smallest texture size accepted, texels.
+pub const MIN_SIZE: u32 = 512;
+/// Largest texture size accepted, texels.
+pub const MAX_SIZE: u32 = 4096;
+/// Most views [`fuse`] takes (the provenance stores a view index per texel in a byte).
+pub const MAX_VIEWS: usize = 255;
+/// A texel whose summed weight is below this is a hole, filled from its surroundings.
+pub const HOLE_WEIGHT: f32 = 1e-3;
+
+/// Largest feather width accepted, texels.
+const MAX_FEATHER: f32 = 1024.0;
+/// A view whose mean texel footprint is below this many pixels is upsampled.
+const UNDERSAMPLED_PX: f64 = 0.5;
+/// Depth tolerance of the visibility test, as a fraction of the head's largest extent.
+const DEPTH_TOLERANCE: f64 = 0.005;
+/// A view whose share of the blend weight is below this contributes nothing.
+const NO_CONTRIBUTION_SHARE: f64 = 1e-4;
+/// Gains outside this range are reported.
+const PLAUSIBLE_GAIN: (f32, f32) = (0.5, 2.0);
+
+/// Which UV layout the texture is made for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum UvMode {
+    /// The mesh's own UVs (the default template's two-tile skin atlas). They must not
+    /// overlap; overlapping UVs are reported ([`TextureWarning::UvOverlap`]).
+    #[default]
+    Template,
+    /// A cylindrical map around the head's vertical axis (SPEC §6.1a, the axis through
+    /// the centre of the textured surface's bounding box), with its seam at the back of
+    /// the head; the new UVs come back in [`Fused::atlas`]. Surfaces that fold over in
+    /// angle or height (ears, under the chin, the mouth and eye sockets) overlap in it.
+    Cylindrical,
+}
+
+/// Parameters of texture fusion (defaults: SPEC §6, §8).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TextureConfig {
+    /// Width and height of the square texture, texels: a power of two in
+    /// [`MIN_SIZE`]`..=`[`MAX_SIZE`] (default 2048).
+    pub size: u32,
+    /// Exponent β of the positional certainty `max(0, n·view direction)^β` (default 2).
+    pub beta: f32,
+    /// Feather width `d_f`, texels (default 16): a view's weight ramps from 0 at the
+    /// boundary of its valid texels to full strength this far inside.
+    pub feather_texels: f32,
+    /// Margin at the photo borders whose pixels are not used, pixels (default 2).
+    pub border_px: f64,
+    /// Fit one gain per view and channel on the overlaps and apply it before blending
+    /// (default on).
+    pub gain_compensation: bool,
+    /// Levels of the multiband blend, 1 (a plain weighted average) up to log₂ size;
+    /// `None`: `clamp(⌊log₂ size⌋ − 5, 3, 6)` ([`default_bands`]).
+    pub bands: Option<u32>,
+    /// Gutter texels dilated around each UV island, at most `size`; `None`: `2^bands`.
+    pub dilate: Option<u32>,
+    pub uv: UvMode,
+}
+
+impl Default for TextureConfig {
+    fn default() -> Self {
+        TextureConfig::with_size(2048)
+    }
+}
+
+impl TextureConfig {
+    /// The defaults for a texture of `size × size` texels.
+    pub fn with_size(size: u32) -> TextureConfig {
+        TextureConfig {
+            size,
+            beta: 2.0,
+            feather_texels: 16.0,
+            border_px: 2.0,
+            gain_compensation: true,
+            bands: None,
+            dilate: None,
+            uv: UvMode::Template,
+        }
+    }
+
+    /// The number of blend levels used.
+    pub fn bands(&self) -> u32 {
+        self.bands.unwrap_or_else(|| default_bands(self.size))
+    }
+
+    /// The gutter width used, texels.
+    pub fn dilate(&self) -> u32 {
+        self.dilate
+            .unwrap_or_else(|| 1u32.checked_shl(self.bands()).unwrap_or(u32::MAX))
+    }
+
+    fn check(&self) -> Result<(), TextureError> {
+        if !(self.size.is_power_of_two() && (MIN_SIZE..=MAX_SIZE).contains(&self.size)) {
+            return Err(TextureError::BadSize { size: self.size });
+        }
+        let bad = |what: &'static str| Err(TextureError::BadConfig(what));
+        if !(self.beta.is_finite() && (0.0..=64.0).contains(&self.beta)) {
+            return bad("beta must be finite and in 0..=64");
+        }
+        if !(self.feather_texels.is_finite() && (0.0..=MAX_FEATHER).contains(&self.feather_texels))
+        {
+            return bad("feather_texels must be finite and in 0..=1024");
+        }
+        if !(self.border_px.is_finite() && self.border_px >= 0.0) {
+            return bad("border_px must be finite and not negative");
+        }
+        let bands = self.bands();
+        if bands == 0 || bands > self.size.trailing_zeros() {
+            return bad("bands must be at least 1 and at most log2(size)");
+        }
+        if self.dilate() > self.size {
+            return bad("dilate must be at most size");
+        }
+        Ok(())
+    }
+}
+
+/// The default number of multiband levels for a texture of `size` texels:
+/// `clamp(⌊log₂ size⌋ − 5, 3, 6)` (SPEC §6.3; 5 at 1024²).
+pub fn default_bands(size: u32) -> u32 {
+    let log2 = size.max(1).ilog2();
+    log2.saturating_sub(5).clamp(3, 6)
+}
+
+/// One photo with its solved camera.
+#[derive(Debug, Clone, Copy)]
+pub struct ViewImage<'a> {
+    /// Name for provenance and warnings ("front", "left_45", …).
+    pub name: &'a str,
+    pub camera: Camera,
+    /// The photo in linear light; the camera's pixel coordinates refer to it.
+    pub image: &'a LinearRgb,
+}
+
+/// What one view gave the texture.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewContribution {
+    pub name: String,
+    /// Island texels valid in this view (inside the photo, facing it, unoccluded).
+    pub valid_texels: usize,
+    /// Seen texels where this view has the largest weight.
+    pub dominant_texels: usize,
+    /// This view's share of the blend: its normalised weight summed over the seen texels,
+    /// divided by their number (the shares of all views sum to 1).
+    pub share: f64,
+    /// The gain applied per channel (1 without gain compensation).
+    pub gain: [f32; 3],
+    /// Mean size of a texel in the photo, pixels (certainty-weighted over the valid
+    /// texels; the square root of the projected area of a texel). Below 0.5 the texture
+    /// has more detail than the photo gives.
+    pub texel_footprint_px: f64,
+}
+
+/// Where the texture's colours came from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Provenance {
+    /// Per view, in input order.
+    pub views: Vec<ViewContribution>,
+    /// Texels inside some UV island, as a share of all texels.
+    pub island_share: f64,
+    /// Island texels seen by at least one view (summed weight ≥ [`HOLE_WEIGHT`]), as a
+    /// share of the island texels.
+    pub seen_share: f64,
+    /// Island texels no view sees, filled from their surroundings: `1 − seen_share`.
+    pub filled_share: f64,
+    /// Per texel (row-major), the view with the largest weight; `None` for holes and
+    /// texels outside the islands.
+    pub dominant: Vec<Option<u8>>,
+}
+
+/// The fused texture with its atlas, provenance and warnings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fused {
+    /// `size × size`, linear light.
+    pub texture: LinearRgb,
+    /// The UV layout the texture is made for: the mesh's own render vertices and UVs
+    /// in [`UvMode::Template`], new vertices and UVs in [`UvMode::Cylindrical`].
+    pub atlas: UvAtlas,
+    pub provenance: Provenance,
+    pub warnings: Vec<TextureWarning>,
+}
+
+/// Something about the input that makes the texture worse than it could be.
+#[derive(Debug, Clone, PartialEq)]
+pub enum TextureWarning {
+    /// The view sees none of the textured surface (or next to none): wrong camera, or a
+    /// photo of something else.
+    NoContribution { view: usize, name: String },
+    /// The photo is too small for the texture: a texel covers `footprint_px` < 0.5
+    /// photo pixels on average, so the texture is upsampled from it.
+    Undersampled {
+        view: usize,
+        name: String,
+        footprint_px: f64,
+    },
+    /// Gain compensation had to change the view's exposure by more than a factor 2 in
+    /// some channel (clamped to 0.2–5).
+    ExtremeGain {
+        view: usize,
+        name: String,
+        gain: [f32; 3],
+    },
+    /// The UV triangles overlap (about `texels` texels are claimed twice; the first
+    /// triangle wins): the atlas cannot hold one colour per surface point.
+    UvOverlap { texels: usize },
+}
+
+impl fmt::Display for TextureWarning {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            TextureWarning::NoContribution { name, .. } => write!(
+                f,
+                "view {name} contributes nothing to the texture: it sees none of the textured \
+                 surface"
+            ),
+            TextureWarning::Undersampled {
+                name, footprint_px, ..
+            } => write!(
+                f,
+                "view {name}: a texel covers only {footprint_px:.2} photo pixels on average; \
+                 the texture is larger than this photo supports"
+            ),
+            TextureWarning::ExtremeGain { name, gain, .. } => write!(
+                f,
+                "view {name}: its exposure was corrected by gains {:.2}/{:.2}/{:.2} (R/G/B)",
+                gain[0], gain[1], gain[2]
+            ),
+            TextureWarning::UvOverlap { texels } => write!(
+                f,
+                "the UV triangles overlap over about {texels} texels; overlapping parts share \
+                 one colour"
+            ),
+        }
+    }
+}
+
+/// Why no texture could be fused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TextureError {
+    #[error("texture size {size} is not a power of two between {MIN_SIZE} and {MAX_SIZE}")]
+    BadSize { size: u32 },
+    #[error("invalid texture configuration: {0}")]
+    BadConfig(&'static str),
+    #[error("no views given")]
+    NoViews,
+    #[error("{count} views given; at most {MAX_VIEWS} are supported")]
+    TooManyViews { count: usize },
+    #[error("view {view} ({name}): {problem}")]
+    BadView {
+        view: usize,
+        name: String,
+        problem: String,
+    },
+    #[error("{found} positions given, but the mesh has {expected}")]
+    PositionCount { found: usize, expected: usize },
+    #[error("position {index} is not finite")]
+    NonFinitePosition { index: usize },
+    #[error("the mesh has no UVs (use UvMode::Cylindrical)")]
+    NoUvs,
+    #[error("invalid mesh: {0}")]
+    Mesh(#[from] MeshError),
+    #[error("no triangle is selected for texturing")]
+    NothingToTexture,
+    #[error("no view sees any of the textured surface")]
+    NothingSeen,
+    #[error(transparent)]
+    Raster(#[from] RasterError),
+}
+
+/// The skin triangles of a template ([`PartKind::Skin`] parts), as the `textured`
+/// selection of [`fuse`].
+pub fn skin_triangles(template: &Template) -> impl Fn(usize) -> bool + '_ {
+    move |t| {
+        template
+            .mesh
+            .part_of_triangle(t)
+            .and_then(|p| template.part_kinds.get(p))
+            .is_some_and(|&k| k == PartKind::Skin)
+    }
+}
+
+/// Fuses `views` into one texture for the triangles of `mesh` that `textured` selects
+/// (by triangle index), on the deformed `positions` (one per mesh position). The whole
+/// mesh occludes; only the selected triangles are textured. See the module documentation
+/// for the algorithm. Inputs are checked first: bad configuration, views, images or mesh
+/// data are errors, never panics.
+pub fn fuse(
+    positions: &[Point3<f64>],
+    mesh: &Mesh,
+    textured: impl Fn(usize) -> bool,
+    views: &[ViewImage<'_>],
+    config: &TextureConfig,
+) -> Result<Fused, TextureError> {
+    config.check()?;
+    check_mesh(positions, mesh, config.uv)?;
+    check_views(views)?;
+    let selected: Vec<u32> = (0..mesh.triangles.len())
+        .filter(|&t| textured(t))
+        .map(|t| t as u32) // fewer than u32::MAX triangles, checked above
+        .collect();
+    if selected.is_empty() {
+        return Err(TextureError::NothingToTexture);
+    }
+    let atlas = match config.uv {
+        UvMode::Template => {
+            let uvs = mesh.uvs.as_deref().ok_or(TextureError::NoUvs)?;
+            UvAtlas::template(mesh, uvs, &selected)
+        }
+        UvMode::Cylindrical => atlas::cylindrical_atlas(positions, mesh, &selected),
+    };
+    fusion::Fusion::new(positions, mesh, atlas, views, config)?.run()
+}
+
+fn check_mesh(positions: &[Point3<f64>], mesh: &Mesh, uv: UvMode) -> Result<(), TextureError> {
+    if positions.len() != mesh.positions.len() {
+        return Err(TextureError::PositionCount {
+            found: positions.len(),
+            expected: mesh.positions.len(),
+        });
+    }
+    if let Some(index) = positions
+        .iter()
+        .position(|p| !p.iter().all(|c| c.is_finite()))
+    {
+        return Err(TextureError::NonFinitePosition { index });
+    }
+    for (v, &p) in mesh.vertex_position.iter().enumerate() {
+        if p as usize >= positions.len() {
+            return Err(MeshError::IndexOutOfRange {
+                what: "render vertex",
+                index: v,
+                target: "position",
+                value: p.into(),
+                count: positions.len(),
+            }
+            .into());
+        }
+    }
+    let nv = mesh.vertex_count();
+    if mesh.triangles.len() >= u32::MAX as usize {
+        return Err(RasterError::TooManyTriangles {
+            count: mesh.triangles.len(),
+        }
+        .into());
+    }
+    for (t, tri) in mesh.triangles.iter().enumerate() {
+        if let Some(&v) = tri.iter().find(|&&v| v as usize >= nv) {
+            return Err(MeshError::IndexOutOfRange {
+                what: "triangle",
+                index: t,
+                target: "render vertex",
+                value: v.into(),
+                count: nv,
+            }
+            .into());
+        }
+    }
+    if uv == UvMode::Template {
+        let uvs = mesh.uvs.as_ref().ok_or(TextureError::NoUvs)?;
+        if uvs.len() != nv {
+            return Err(MeshError::LengthMismatch {
+                what: "uvs".to_string(),
+                found: uvs.len(),
+                expected: nv,
+            }
+            .into());
+        }
+        if let Some(index) = uvs.iter().position(|uv| !uv.iter().all(|c| c.is_finite())) {
+            return Err(MeshError::NonFinite { what: "uv", index }.into());
+        }
+    }
+    Ok(())
+}
+
+fn check_views(views: &[ViewImage<'_>]) -> Result<(), TextureError> {
+    if views.is_empty() {
+        return Err(TextureError::NoViews);
+    }
+    if views.len() > MAX_VIEWS {
+        return Err(TextureError::TooManyViews { count: views.len() });
+    }
+    for (k, v) in views.iter().enumerate() {
+        let bad = |problem: String| TextureError::BadView {
+            view: k,
+            name: v.name.to_string(),
+            problem,
+        };
+        let (w, h) = (v.image.width, v.image.height);
+        if w == 0 || h == 0 {
+            return Err(bad(format!("the image is empty ({w}×{h})")));
+        }
+        let pixels = u64::from(w) * u64::from(h);
+        if pixels > raster::MAX_PIXELS {
+            return Err(bad(format!(
+                "the image ({w}×{h}) exceeds {} pixels",
+                raster::MAX_PIXELS
+            )));
+        }
+        if v.image.pixels.len() as u64 != pixels {
+            return Err(bad(format!(
+                "the image is {w}×{h} but holds {} pixels",
+                v.image.pixels.len()
+            )));
+        }
+        if v.image
+            .pixels
+            .iter()
+            .any(|p| !p.iter().all(|c| c.is_finite()))
+        {
+            return Err(bad("the image holds non-finite pixel values".to_string()));
+        }
+        let c = &v.camera;
+        if !(c.focal_px.is_finite() && c.focal_px > 0.0) {
+            return Err(bad(
+                "the focal length must be finite and positive".to_string()
+            ));
+        }
+        let finite = c.rotation.matrix().iter().all(|x| x.is_finite())
+            && c.translation.iter().all(|x| x.is_finite())
+            && c.k1.is_finite();
+        if !finite {
+            return Err(bad("the camera pose is not finite".to_string()));
+        }
+        let [cx, cy] = c.principal;
+        let inside = (0.0..=f64::from(w)).contains(&cx) && (0.0..=f64::from(h)).contains(&cy);
+        if !inside {
+            return Err(bad(format!(
+                "the principal point ({cx}, {cy}) lies outside the {w}×{h} image: camera and \
+                 image do not belong together"
+            )));
+        }
+    }
+    Ok(())
+}
