@@ -590,19 +590,13 @@ pub fn solve_with_model(
         let threshold = (config.outlier_sigmas * sigma).max(config.sigma_px);
         // A view far beyond the bound explains its landmarks with no camera (scrambled
         // or another person's): reject it before blaming single landmarks.
-        let gross = work
-            .iter()
-            .enumerate()
-            .map(|(k, w)| (k, view_rms(w, &points)))
-            .filter(|&(_, rms)| rms > 3.0 * config.reject_rms_px)
-            .max_by(|a, b| a.1.total_cmp(&b.1));
-        if let Some((k, rms)) = gross
-            && work.len() > 1
-        {
-            let w = work.remove(k);
+        if let Some(w) = remove_worst_view(&mut work, &points, 3.0 * config.reject_rms_px) {
             warnings.push(SolveWarning::ViewRejected {
-                view: w.view,
-                reason: format!("reprojection RMS {rms:.1} px: no camera explains its landmarks"),
+                view: w.0,
+                reason: format!(
+                    "reprojection RMS {:.1} px: no camera explains its landmarks",
+                    w.1
+                ),
             });
             continue;
         }
@@ -633,26 +627,17 @@ pub fn solve_with_model(
             changed = true;
         }
         // Views that still do not fit.
-        if !changed {
-            let worst = work
-                .iter()
-                .enumerate()
-                .map(|(k, w)| (k, view_rms(w, &points)))
-                .filter(|&(_, rms)| rms > config.reject_rms_px)
-                .max_by(|a, b| a.1.total_cmp(&b.1));
-            if let Some((k, rms)) = worst
-                && work.len() > 1
-            {
-                let w = work.remove(k);
-                warnings.push(SolveWarning::ViewRejected {
-                    view: w.view,
-                    reason: format!(
-                        "reprojection RMS {rms:.1} px exceeds {:.1} px",
-                        config.reject_rms_px
-                    ),
-                });
-                changed = true;
-            }
+        if !changed
+            && let Some((view, rms)) = remove_worst_view(&mut work, &points, config.reject_rms_px)
+        {
+            warnings.push(SolveWarning::ViewRejected {
+                view,
+                reason: format!(
+                    "reprojection RMS {rms:.1} px exceeds {:.1} px",
+                    config.reject_rms_px
+                ),
+            });
+            changed = true;
         }
         if !changed {
             break;
@@ -744,6 +729,25 @@ fn view_rms(w: &WorkView, points: &[Point3<f64>]) -> f64 {
         .map(|&(i, p)| pixel_error(&w.camera, &points[i], &p).powi(2))
         .sum();
     (sum / w.obs.len().max(1) as f64).sqrt()
+}
+
+/// Removes the view with the largest reprojection RMS above `bound` (never the last
+/// view), returning it and its RMS.
+fn remove_worst_view(
+    work: &mut Vec<WorkView>,
+    points: &[Point3<f64>],
+    bound: f64,
+) -> Option<(View, f64)> {
+    if work.len() < 2 {
+        return None;
+    }
+    let (k, rms) = work
+        .iter()
+        .enumerate()
+        .map(|(k, w)| (k, view_rms(w, points)))
+        .filter(|&(_, rms)| rms > bound)
+        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+    Some((work.remove(k).view, rms))
 }
 
 /// σ of 2D Gaussian noise from residual norms: their median is σ√(2 ln 2).
