@@ -1,5 +1,6 @@
 //! Benchmarks of the foundation's hot paths: decoding the built-in template, importing
-//! real meshes (ICT OBJ, a 1.1 MB ASE), and writing the template GLB.
+//! real meshes (ICT OBJ, a 1.1 MB ASE), writing the template GLB, the camera solve and
+//! texture fusion.
 //!
 //! Run: `cargo bench --bench core` (criterion; reports under target/criterion/).
 
@@ -115,6 +116,116 @@ fn benches(c: &mut Criterion) {
             },
         );
     }
+
+    let photos = texture_photos(&t);
+    let views: Vec<facefit_core::texture::ViewImage> = photos
+        .iter()
+        .map(|(name, camera, image)| facefit_core::texture::ViewImage {
+            name,
+            camera: *camera,
+            image,
+        })
+        .collect();
+    let config = facefit_core::texture::TextureConfig::with_size(2048);
+    c.bench_function("texture/fuse_5_views_1600x1200_to_2048", |b| {
+        b.iter(|| {
+            facefit_core::texture::fuse(
+                &t.mesh.positions,
+                &t.mesh,
+                facefit_core::texture::skin_triangles(&t),
+                black_box(&views),
+                &config,
+            )
+            .unwrap()
+        })
+    });
+}
+
+/// Five 1600×1200 photos of the template (yaw 0, ±45°, ±90°): the skin shows a
+/// procedural 512² texture over its UVs, every other part a flat colour, unlit, on a
+/// dark background; the texture fusion's input at full size.
+fn texture_photos(
+    t: &template::Template,
+) -> Vec<(
+    &'static str,
+    facefit_core::camera::Camera,
+    facefit_core::photo::LinearRgb,
+)> {
+    use facefit_core::camera::Camera;
+    use facefit_core::photo::LinearRgb;
+    use facefit_core::raster::{View, rasterize, sample_bilinear};
+    let (width, height) = (1600u32, 1200u32);
+    let size = 512u32;
+    let n = f64::from(size);
+    let texture: Vec<[f32; 3]> = (0..size * size)
+        .map(|i| {
+            let (u, v) = (
+                (f64::from(i % size) + 0.5) / n,
+                (f64::from(i / size) + 0.5) / n,
+            );
+            let tau = std::f64::consts::TAU;
+            let s = (tau * 8.0 * u).sin() * (tau * 8.0 * v).sin();
+            let k = 0.5 + 0.5 * (3.0 * s).tanh();
+            let (a, b) = ([0.62, 0.38, 0.26], [0.22, 0.42, 0.58]);
+            let grad = [0.2 * u, 0.2 * v, 0.1 * (u + v)];
+            std::array::from_fn(|c| (a[c] * k + b[c] * (1.0 - k) + grad[c]) as f32)
+        })
+        .collect();
+    let m = &t.mesh;
+    let uvs = m.uvs.as_ref().unwrap();
+    let skin = facefit_core::texture::skin_triangles(t);
+    let skin: Vec<bool> = (0..m.triangles.len()).map(skin).collect();
+    let triangles: Vec<[u32; 3]> = m
+        .triangles
+        .iter()
+        .map(|tri| tri.map(|v| m.vertex_position[v as usize]))
+        .collect();
+    [
+        ("front", 0.0),
+        ("left_45", 45.0),
+        ("right_45", -45.0),
+        ("left_90", 90.0),
+        ("right_90", -90.0),
+    ]
+    .into_iter()
+    .map(|(name, yaw)| {
+        let camera = Camera::orbit(
+            yaw,
+            0.0,
+            0.6,
+            1900.0,
+            [f64::from(width) / 2.0, f64::from(height) / 2.0],
+        );
+        let view = View {
+            rotation: *camera.rotation.matrix(),
+            translation: camera.translation,
+            focal_px: camera.focal_px,
+            principal: camera.principal,
+            width,
+            height,
+        };
+        let raster = rasterize(&m.positions, &triangles, &view, false).unwrap();
+        let pixels = raster.shade([0.02, 0.02, 0.025], |tri, b| {
+            let tri = tri as usize;
+            if !skin[tri] {
+                return [0.45, 0.12, 0.12];
+            }
+            let corners = m.triangles[tri];
+            let uv = [0, 1].map(|c| {
+                (0..3)
+                    .map(|k| b[k] * uvs[corners[k] as usize][c])
+                    .sum::<f32>()
+            });
+            sample_bilinear(&texture, size, size, uv)
+        });
+        let image = LinearRgb {
+            width,
+            height,
+            pixels,
+        };
+        (name, camera, image)
+    })
+    .collect()
 }
 
 /// Five views of the template's landmarks (those facing each camera), with a fixed

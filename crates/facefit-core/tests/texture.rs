@@ -849,3 +849,40 @@ fn fuse_at_2048_in_release() {
     save_png("fused_2048.png", &fused.texture);
     assert!(texel_psnr >= 28.0);
 }
+
+/// The fusion is the same bit for bit whatever the number of threads: work is split over
+/// rows and views in fixed chunks and reduced in a fixed order.
+#[test]
+fn fuse_is_identical_on_one_and_two_threads() {
+    let views = view_images(photos());
+    let t = template();
+    let config = TextureConfig::with_size(SIZE);
+    let run = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                fuse(
+                    &t.mesh.positions,
+                    &t.mesh,
+                    skin_triangles(t),
+                    &views,
+                    &config,
+                )
+            })
+            .unwrap()
+    };
+    let one = run(1);
+    let two = run(2);
+    assert_eq!(one.texture.pixels.len(), two.texture.pixels.len());
+    let same = one
+        .texture
+        .pixels
+        .iter()
+        .zip(&two.texture.pixels)
+        .all(|(a, b)| a.map(f32::to_bits) == b.map(f32::to_bits));
+    assert!(same, "the texture depends on the number of threads");
+    assert_eq!(one.provenance, two.provenance);
+    assert_eq!(one.warnings, two.warnings);
+}

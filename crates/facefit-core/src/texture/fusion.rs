@@ -1,6 +1,7 @@
 //! The fusion itself (the steps of the module documentation), on validated input.
 
 use nalgebra::{Point2, Point3, Vector3};
+use rayon::prelude::*;
 
 use crate::camera::Camera;
 use crate::mesh::Mesh;
@@ -75,6 +76,15 @@ impl<'a> Surface<'a> {
     }
 }
 
+/// Rows of texels per parallel work item; fixed, so that sums over texels are reduced in
+/// the same order whatever the number of threads.
+const CHUNK_ROWS: usize = 8;
+
+/// `c^β`, with the common `β = 2` as a product.
+fn pow_beta(c: f64, beta: f64) -> f64 {
+    if beta == 2.0 { c * c } else { c.powf(beta) }
+}
+
 /// One view's camera and photo, as the per-texel tests see them.
 struct ViewGeometry<'a> {
     camera: Camera,
@@ -102,7 +112,13 @@ impl ViewGeometry<'_> {
 
     /// The weight `c^β · F` of a texel with certainty `c` and quantised feather `f`.
     fn weight(&self, c: f64, f: u16) -> f32 {
-        (c as f32).powf(self.beta) * f32::from(f) / f32::from(u16::MAX)
+        let c = c as f32;
+        let cb = if self.beta == 2.0 {
+            c * c
+        } else {
+            c.powf(self.beta)
+        };
+        cb * f32::from(f) / f32::from(u16::MAX)
     }
 
     /// The photo's colour at pixel coordinates `x` (bilinear, pixel centres at +0.5,
@@ -145,12 +161,34 @@ struct ViewPass {
     footprint_px: f64,
 }
 
+/// What the texel pass sums over one chunk of rows.
+struct TexelSums {
+    share: Vec<f64>,
+    dominant_texels: Vec<usize>,
+    overlaps: Option<gain::Overlaps>,
+    seen_texels: usize,
+}
+
+impl TexelSums {
+    fn new(views: usize, gain_compensation: bool) -> TexelSums {
+        TexelSums {
+            share: vec![0.0; views],
+            dominant_texels: vec![0; views],
+            overlaps: gain_compensation.then(|| gain::Overlaps::new(views)),
+            seen_texels: 0,
+        }
+    }
+}
+
 /// The state of one fusion.
 pub(super) struct Fusion<'a> {
     atlas: UvAtlas,
     map: TexelMap,
     grid: Grid,
     surface: Surface<'a>,
+    /// Surface point and normal behind every texel (computed once; zero outside the
+    /// islands).
+    points: Vec<(Point3<f64>, Vector3<f64>)>,
     views: Vec<ViewGeometry<'a>>,
     names: Vec<&'a str>,
     /// The whole mesh as position-index triangles (the occluders).
@@ -175,6 +213,16 @@ impl<'a> Fusion<'a> {
             wrap_x: atlas.wrap_u,
         };
         let surface = Surface::new(positions, &atlas);
+        let points = (0..grid.len())
+            .into_par_iter()
+            .map(|i| {
+                if map.is_island(i) {
+                    surface.at(map.triangle[i], map.barycentric[i])
+                } else {
+                    (Point3::origin(), Vector3::zeros())
+                }
+            })
+            .collect();
         let occluders = mesh
             .triangles
             .iter()
@@ -195,6 +243,7 @@ impl<'a> Fusion<'a> {
             map,
             grid,
             surface,
+            points,
             views: geometry,
             names: views.iter().map(|v| v.name).collect(),
             occluders,
@@ -205,8 +254,7 @@ impl<'a> Fusion<'a> {
 
     /// Surface point and normal behind island texel `i`.
     fn texel(&self, i: usize) -> (Point3<f64>, Vector3<f64>) {
-        self.surface
-            .at(self.map.triangle[i], self.map.barycentric[i])
+        self.points[i]
     }
 
     /// Valid texels of view `k` and their feather, and its texel footprint.
@@ -217,33 +265,52 @@ impl<'a> Fusion<'a> {
         let tolerance = DEPTH_TOLERANCE * self.surface.extent;
         let footprint = self.footprints(&view);
         let len = self.grid.len();
+        let w = self.grid.width;
+        let beta = f64::from(self.config.beta);
         let mut valid = vec![false; len];
-        let (mut valid_texels, mut fp_sum, mut fp_weight) = (0usize, 0.0f64, 0.0f64);
-        for (i, ok) in valid.iter_mut().enumerate() {
-            if !self.map.is_island(i) {
-                continue;
-            }
-            let (p, n) = self.texel(i);
-            let Some((_, c)) = geo.look(&p, &n) else {
-                continue;
-            };
-            if raster.is_visible(&view, &p, tolerance) {
-                *ok = true;
-                valid_texels += 1;
-                let cb = c.powf(f64::from(self.config.beta));
-                fp_sum += cb * f64::from(footprint[self.map.triangle[i] as usize]);
-                fp_weight += cb;
-            }
-        }
+        // Per chunk of rows: valid texels and the footprint sums, reduced in row order.
+        let partial: Vec<(usize, f64, f64)> = valid
+            .par_chunks_mut(w * CHUNK_ROWS)
+            .enumerate()
+            .map(|(chunk, valid)| {
+                let base = chunk * w * CHUNK_ROWS;
+                let (mut n, mut fp_sum, mut fp_weight) = (0usize, 0.0f64, 0.0f64);
+                for (j, ok) in valid.iter_mut().enumerate() {
+                    let i = base + j;
+                    if !self.map.is_island(i) {
+                        continue;
+                    }
+                    let (p, nrm) = self.texel(i);
+                    let Some((_, c)) = geo.look(&p, &nrm) else {
+                        continue;
+                    };
+                    if raster.is_visible(&view, &p, tolerance) {
+                        *ok = true;
+                        n += 1;
+                        let cb = pow_beta(c, beta);
+                        fp_sum += cb * f64::from(footprint[self.map.triangle[i] as usize]);
+                        fp_weight += cb;
+                    }
+                }
+                (n, fp_sum, fp_weight)
+            })
+            .collect();
         drop(raster);
+        let (mut valid_texels, mut fp_sum, mut fp_weight) = (0usize, 0.0f64, 0.0f64);
+        for (n, s, wt) in partial {
+            valid_texels += n;
+            fp_sum += s;
+            fp_weight += wt;
+        }
         let source: Vec<bool> = (0..len)
+            .into_par_iter()
             .map(|i| self.map.is_island(i) && !valid[i])
             .collect();
         let distance = grid::chamfer_distance(self.grid, &source);
         drop(source);
         let d_f = self.config.feather_texels;
         let feather = valid
-            .iter()
+            .par_iter()
             .zip(&distance)
             .map(|(&ok, &d)| {
                 if !ok {
@@ -303,8 +370,9 @@ impl<'a> Fusion<'a> {
         let k_views = self.views.len();
         let len = self.grid.len();
 
-        // Per view: valid texels and feathers.
+        // Per view: valid texels and feathers (views in parallel, in input order).
         let passes = (0..k_views)
+            .into_par_iter()
             .map(|k| self.view_pass(k))
             .collect::<Result<Vec<_>, _>>()?;
         let summary: Vec<(usize, f64)> = passes
@@ -313,54 +381,79 @@ impl<'a> Fusion<'a> {
             .collect();
 
         // Per texel, all views at once: summed weight, dominant view, blend shares and
-        // the overlaps for the gains.
+        // the overlaps for the gains. Chunks of rows in parallel, their sums reduced in
+        // row order.
+        let w = self.grid.width;
         let mut weight_sum = vec![0.0f32; len];
         let mut dominant: Vec<Option<u8>> = vec![None; len];
+        let gain_compensation = self.config.gain_compensation;
+        let partial: Vec<TexelSums> = weight_sum
+            .par_chunks_mut(w * CHUNK_ROWS)
+            .zip(dominant.par_chunks_mut(w * CHUNK_ROWS))
+            .enumerate()
+            .map(|(chunk, (weight_sum, dominant))| {
+                let base = chunk * w * CHUNK_ROWS;
+                let mut sums = TexelSums::new(k_views, gain_compensation);
+                let mut samples: Vec<(usize, f32, [f32; 3])> = Vec::with_capacity(k_views);
+                for (j, (ws, dom)) in weight_sum.iter_mut().zip(dominant.iter_mut()).enumerate() {
+                    let i = base + j;
+                    if !self.map.is_island(i) {
+                        continue;
+                    }
+                    samples.clear();
+                    let (p, n) = self.texel(i);
+                    for (k, (geo, pass)) in self.views.iter().zip(&passes).enumerate() {
+                        let f = pass.feather[i];
+                        if f == 0 {
+                            continue;
+                        }
+                        if let Some((x, c)) = geo.look(&p, &n) {
+                            samples.push((k, geo.weight(c, f), geo.sample(x)));
+                        }
+                    }
+                    let total: f32 = samples.iter().map(|s| s.1).sum();
+                    *ws = total;
+                    if total < HOLE_WEIGHT {
+                        continue;
+                    }
+                    sums.seen_texels += 1;
+                    let mut best = 0;
+                    for (j, s) in samples.iter().enumerate() {
+                        sums.share[s.0] += f64::from(s.1 / total);
+                        if s.1 > samples[best].1 {
+                            best = j;
+                        }
+                    }
+                    let k_best = samples[best].0;
+                    *dom = Some(k_best as u8); // k < MAX_VIEWS = 255
+                    sums.dominant_texels[k_best] += 1;
+                    if let Some(overlaps) = &mut sums.overlaps {
+                        for (a, sa) in samples.iter().enumerate() {
+                            for sb in &samples[a + 1..] {
+                                let w = f64::from(sa.1.min(sb.1));
+                                overlaps.add(sa.0, sb.0, w, sa.2, sb.2);
+                            }
+                        }
+                    }
+                }
+                sums
+            })
+            .collect();
         let mut share = vec![0.0f64; k_views];
         let mut dominant_texels = vec![0usize; k_views];
         let mut overlaps = gain::Overlaps::new(k_views);
-        let mut samples: Vec<(usize, f32, [f32; 3])> = Vec::with_capacity(k_views);
         let mut seen_texels = 0usize;
-        for i in 0..len {
-            if !self.map.is_island(i) {
-                continue;
+        for p in &partial {
+            seen_texels += p.seen_texels;
+            for k in 0..k_views {
+                share[k] += p.share[k];
+                dominant_texels[k] += p.dominant_texels[k];
             }
-            samples.clear();
-            let (p, n) = self.texel(i);
-            for (k, (geo, pass)) in self.views.iter().zip(&passes).enumerate() {
-                let f = pass.feather[i];
-                if f == 0 {
-                    continue;
-                }
-                if let Some((x, c)) = geo.look(&p, &n) {
-                    samples.push((k, geo.weight(c, f), geo.sample(x)));
-                }
-            }
-            let total: f32 = samples.iter().map(|s| s.1).sum();
-            weight_sum[i] = total;
-            if total < HOLE_WEIGHT {
-                continue;
-            }
-            seen_texels += 1;
-            let mut best = 0;
-            for (j, s) in samples.iter().enumerate() {
-                share[s.0] += f64::from(s.1 / total);
-                if s.1 > samples[best].1 {
-                    best = j;
-                }
-            }
-            let k_best = samples[best].0;
-            dominant[i] = Some(k_best as u8); // k < MAX_VIEWS = 255
-            dominant_texels[k_best] += 1;
-            if self.config.gain_compensation {
-                for (a, sa) in samples.iter().enumerate() {
-                    for sb in &samples[a + 1..] {
-                        let w = f64::from(sa.1.min(sb.1));
-                        overlaps.add(sa.0, sb.0, w, sa.2, sb.2);
-                    }
-                }
+            if let Some(o) = &p.overlaps {
+                overlaps.merge(o);
             }
         }
+        drop(partial);
         if seen_texels == 0 {
             return Err(TextureError::NothingSeen);
         }
@@ -370,49 +463,65 @@ impl<'a> Fusion<'a> {
             vec![[1.0; 3]; k_views]
         };
 
-        // Multiband blend, one view at a time.
+        // Multiband blend, one view at a time (each view's texels in parallel).
         let mut blend = grid::BlendPyramid::new(self.grid, self.config.bands());
+        // One set of buffers for all views, cleared before each.
+        let mut colour = vec![[0.0f32; 3]; len];
+        let mut known = vec![false; len];
+        let mut weight = vec![[0.0f32]; len];
         for (k, (geo, pass)) in self.views.iter().zip(&passes).enumerate() {
             if pass.valid_texels == 0 {
                 continue;
             }
-            let mut colour = vec![[0.0f32; 3]; len];
-            let mut known = vec![false; len];
-            let mut weight = vec![[0.0f32]; len];
-            for i in 0..len {
-                let f = pass.feather[i];
-                if f == 0 {
-                    continue;
-                }
-                let (p, n) = self.texel(i);
-                let Some((x, c)) = geo.look(&p, &n) else {
-                    continue;
-                };
-                let s = geo.sample(x);
-                colour[i] = std::array::from_fn(|ch| s[ch] * gains[k][ch]);
-                known[i] = true;
-                if weight_sum[i] >= HOLE_WEIGHT {
-                    weight[i] = [geo.weight(c, f) / weight_sum[i]];
-                }
-            }
+            let gain = gains[k];
+            colour
+                .par_chunks_mut(w)
+                .zip(known.par_chunks_mut(w))
+                .zip(weight.par_chunks_mut(w))
+                .enumerate()
+                .for_each(|(y, ((colour, known), weight))| {
+                    colour.fill([0.0; 3]);
+                    known.fill(false);
+                    weight.fill([0.0]);
+                    for x in 0..w {
+                        let i = y * w + x;
+                        let f = pass.feather[i];
+                        if f == 0 {
+                            continue;
+                        }
+                        let (p, n) = self.texel(i);
+                        let Some((px, c)) = geo.look(&p, &n) else {
+                            continue;
+                        };
+                        let s = geo.sample(px);
+                        colour[x] = std::array::from_fn(|ch| s[ch] * gain[ch]);
+                        known[x] = true;
+                        if weight_sum[i] >= HOLE_WEIGHT {
+                            weight[x] = [geo.weight(c, f) / weight_sum[i]];
+                        }
+                    }
+                });
             grid::push_pull(self.grid, &mut colour, &known);
-            drop(known);
-            blend.add(colour, weight);
+            blend.add(&colour, &weight);
         }
+        drop((colour, known, weight));
         drop(passes);
         let mut texture = blend.collapse();
 
         // Holes, background and gutter.
-        let seen: Vec<bool> = weight_sum.iter().map(|&w| w >= HOLE_WEIGHT).collect();
+        let seen: Vec<bool> = weight_sum.par_iter().map(|&w| w >= HOLE_WEIGHT).collect();
         drop(weight_sum);
-        for t in &mut texture {
+        texture.par_iter_mut().for_each(|t| {
             for c in t.iter_mut() {
                 *c = c.max(0.0);
             }
-        }
+        });
         grid::push_pull(self.grid, &mut texture, &seen);
         drop(seen);
-        let island: Vec<bool> = (0..len).map(|i| self.map.is_island(i)).collect();
+        let island: Vec<bool> = (0..len)
+            .into_par_iter()
+            .map(|i| self.map.is_island(i))
+            .collect();
         grid::dilate(self.grid, &mut texture, &island, self.config.dilate());
 
         // Provenance and warnings.

@@ -45,6 +45,21 @@ impl Overlaps {
         }
     }
 
+    /// Adds the sums of `other` (over the same views) to these.
+    pub fn merge(&mut self, other: &Overlaps) {
+        debug_assert_eq!(self.views, other.views);
+        for (a, b) in self.weight.iter_mut().zip(&other.weight) {
+            *a += b;
+        }
+        for (a, b) in self.sums.iter_mut().zip(&other.sums) {
+            for (a, b) in a.iter_mut().zip(b) {
+                for (a, b) in a.iter_mut().zip(b) {
+                    *a += b;
+                }
+            }
+        }
+    }
+
     /// The gain of every view and channel; 1 for views without overlap, and for all
     /// views when the overlaps do not determine them.
     pub fn gains(&self) -> Vec<[f32; 3]> {

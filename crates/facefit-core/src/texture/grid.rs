@@ -7,6 +7,8 @@
 
 use std::f32::consts::SQRT_2;
 
+use rayon::prelude::*;
+
 /// The shape of a texel grid and how its columns are addressed past the edges.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) struct Grid {
@@ -89,54 +91,84 @@ impl Grid {
 /// Chamfer distance (steps 1 and √2) in texels from every texel to the nearest
 /// `source` texel; infinite where there is none. Two raster passes (forward, backward);
 /// with wrapped columns the pair runs twice so distances propagate across the wrap.
+///
+/// Each row of a pass is done in two steps: first the terms from the previous row (final
+/// for this pass, so this step vectorises), then the sequential scan along the row. The
+/// minimum does not depend on the order of its terms, so this gives exactly the values
+/// of the texel-by-texel raster scan.
 pub(super) fn chamfer_distance(grid: Grid, source: &[bool]) -> Vec<f32> {
     let (w, h) = (grid.width, grid.height);
     let mut d: Vec<f32> = source
         .iter()
         .map(|&s| if s { 0.0 } else { f32::INFINITY })
         .collect();
+    if w == 0 || h == 0 {
+        return d;
+    }
+    let wrap = grid.wrap_x && w > 1;
     let rounds = if grid.wrap_x { 2 } else { 1 };
     for _ in 0..rounds {
+        // Forward: left, up-left, up, up-right.
         for y in 0..h {
-            for x in 0..w {
-                let i = y * w + x;
-                let mut best = d[i];
-                if let Some(l) = grid.left(x) {
-                    best = best.min(d[y * w + l] + 1.0);
-                    if y > 0 {
-                        best = best.min(d[(y - 1) * w + l] + SQRT_2);
-                    }
-                }
-                if y > 0 {
-                    best = best.min(d[(y - 1) * w + x] + 1.0);
-                    if let Some(r) = grid.right(x) {
-                        best = best.min(d[(y - 1) * w + r] + SQRT_2);
-                    }
-                }
-                d[i] = best;
+            let (before, rest) = d.split_at_mut(y * w);
+            let row = &mut rest[..w];
+            // The texel left of column 0 (wrapping) is read before this row changes.
+            let wrap_left = row[w - 1];
+            if y > 0 {
+                let up = &before[(y - 1) * w..];
+                vertical_terms(row, up, wrap);
+            }
+            if wrap {
+                row[0] = row[0].min(wrap_left + 1.0);
+            }
+            for x in 1..w {
+                row[x] = row[x].min(row[x - 1] + 1.0);
             }
         }
+        // Backward: right, down-right, down, down-left.
         for y in (0..h).rev() {
-            for x in (0..w).rev() {
-                let i = y * w + x;
-                let mut best = d[i];
-                if let Some(r) = grid.right(x) {
-                    best = best.min(d[y * w + r] + 1.0);
-                    if y + 1 < h {
-                        best = best.min(d[(y + 1) * w + r] + SQRT_2);
-                    }
-                }
-                if y + 1 < h {
-                    best = best.min(d[(y + 1) * w + x] + 1.0);
-                    if let Some(l) = grid.left(x) {
-                        best = best.min(d[(y + 1) * w + l] + SQRT_2);
-                    }
-                }
-                d[i] = best;
+            let (head, after) = d.split_at_mut((y + 1) * w);
+            let row = &mut head[y * w..];
+            let wrap_right = row[0];
+            if y + 1 < h {
+                let down = &after[..w];
+                vertical_terms(row, down, wrap);
+            }
+            if wrap {
+                row[w - 1] = row[w - 1].min(wrap_right + 1.0);
+            }
+            for x in (0..w - 1).rev() {
+                row[x] = row[x].min(row[x + 1] + 1.0);
             }
         }
     }
     d
+}
+
+/// `row[x] = min(row[x], other[x] + 1, other[x ± 1] + √2)`, the neighbours of column
+/// `x` in the adjacent row `other` (wrapping or clamped away at the ends).
+fn vertical_terms(row: &mut [f32], other: &[f32], wrap: bool) {
+    let w = row.len();
+    let other = &other[..w];
+    row[0] = row[0].min(other[0] + 1.0);
+    if w > 1 {
+        row[0] = row[0].min(other[1] + SQRT_2);
+        if wrap {
+            row[0] = row[0].min(other[w - 1] + SQRT_2);
+        }
+        for x in 1..w - 1 {
+            let v = row[x]
+                .min(other[x] + 1.0)
+                .min(other[x - 1] + SQRT_2)
+                .min(other[x + 1] + SQRT_2);
+            row[x] = v;
+        }
+        let l = w - 1;
+        row[l] = row[l].min(other[l] + 1.0).min(other[l - 1] + SQRT_2);
+        if wrap {
+            row[l] = row[l].min(other[0] + SQRT_2);
+        }
+    }
 }
 
 /// Bilinear lookup at continuous texel coordinates (texel centres at integers).
@@ -198,27 +230,30 @@ fn push(grid: Grid, colour: &[[f32; 3]], known: &[bool]) -> (Grid, Vec<[f32; 3]>
     let half = grid.half();
     let mut c = vec![[0.0f32; 3]; half.len()];
     let mut k = vec![false; half.len()];
-    for y in 0..half.height {
-        for x in 0..half.width {
-            let mut sum = [0.0f32; 3];
-            let mut n = 0u32;
-            for fy in 2 * y..(2 * y + 2).min(grid.height) {
-                for fx in 2 * x..(2 * x + 2).min(grid.width) {
-                    let i = fy * grid.width + fx;
-                    if known[i] {
-                        let v = colour[i];
-                        sum = [sum[0] + v[0], sum[1] + v[1], sum[2] + v[2]];
-                        n += 1;
+    c.par_chunks_mut(half.width)
+        .zip(k.par_chunks_mut(half.width))
+        .enumerate()
+        .for_each(|(y, (c_row, k_row))| {
+            for x in 0..half.width {
+                let mut sum = [0.0f32; 3];
+                let mut n = 0u32;
+                for fy in 2 * y..(2 * y + 2).min(grid.height) {
+                    for fx in 2 * x..(2 * x + 2).min(grid.width) {
+                        let i = fy * grid.width + fx;
+                        if known[i] {
+                            let v = colour[i];
+                            sum = [sum[0] + v[0], sum[1] + v[1], sum[2] + v[2]];
+                            n += 1;
+                        }
                     }
                 }
+                if n > 0 {
+                    let s = 1.0 / n as f32;
+                    c_row[x] = [sum[0] * s, sum[1] * s, sum[2] * s];
+                    k_row[x] = true;
+                }
             }
-            if n > 0 {
-                let s = 1.0 / n as f32;
-                c[y * half.width + x] = [sum[0] * s, sum[1] * s, sum[2] * s];
-                k[y * half.width + x] = true;
-            }
-        }
-    }
+        });
     (half, c, k)
 }
 
@@ -233,30 +268,33 @@ fn fill_from(
 ) {
     let sx = coarse_grid.width as f64 / grid.width as f64;
     let sy = coarse_grid.height as f64 / grid.height as f64;
-    for y in 0..grid.height {
-        let fy = (y as f64 + 0.5) * sy - 0.5;
-        for x in 0..grid.width {
-            let i = y * grid.width + x;
-            if !known[i] {
-                let fx = (x as f64 + 0.5) * sx - 0.5;
-                fine[i] = bilinear(coarse_grid, coarse, fx, fy);
+    fine.par_chunks_mut(grid.width)
+        .zip(known.par_chunks(grid.width))
+        .enumerate()
+        .for_each(|(y, (row, known))| {
+            let fy = (y as f64 + 0.5) * sy - 0.5;
+            for x in 0..grid.width {
+                if !known[x] {
+                    let fx = (x as f64 + 0.5) * sx - 0.5;
+                    row[x] = bilinear(coarse_grid, coarse, fx, fy);
+                }
             }
-        }
-    }
+        });
 }
 
 /// The binomial filter `[1 4 6 4 1] / 16` of the Burt–Adelson pyramid.
 const KERNEL: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
 
 /// One Gaussian pyramid step: blur with [`KERNEL`] and keep every second texel (coarse
-/// texel `i` sits on fine texel `2i`).
+/// texel `i` sits on fine texel `2i`). Rows run in parallel; every value is computed
+/// exactly as by a sequential pass.
 pub(super) fn reduce<const C: usize>(grid: Grid, src: &[[f32; C]]) -> (Grid, Vec<[f32; C]>) {
     let half = grid.half();
     let (w, hw) = (grid.width, half.width);
     let mut rows = vec![[0.0f32; C]; hw * grid.height];
-    for y in 0..grid.height {
+    rows.par_chunks_mut(hw).enumerate().for_each(|(y, out)| {
         let line = &src[y * w..(y + 1) * w];
-        for x in 0..hw {
+        for (x, o) in out.iter_mut().enumerate() {
             let mut acc = [0.0f32; C];
             for (m, k) in KERNEL.iter().enumerate() {
                 let s = line[grid.col(2 * x as isize + m as isize - 2)];
@@ -264,23 +302,26 @@ pub(super) fn reduce<const C: usize>(grid: Grid, src: &[[f32; C]]) -> (Grid, Vec
                     acc[c] += k * s[c];
                 }
             }
-            rows[y * hw + x] = acc;
+            *o = acc;
         }
-    }
+    });
     let mut out = vec![[0.0f32; C]; half.len()];
-    for y in 0..half.height {
-        let taps: [usize; 5] = std::array::from_fn(|m| grid.row(2 * y as isize + m as isize - 2));
-        for x in 0..hw {
+    out.par_chunks_mut(hw).enumerate().for_each(|(y, out)| {
+        let taps: [&[[f32; C]]; 5] = std::array::from_fn(|m| {
+            let r = grid.row(2 * y as isize + m as isize - 2);
+            &rows[r * hw..(r + 1) * hw]
+        });
+        for (x, o) in out.iter_mut().enumerate() {
             let mut acc = [0.0f32; C];
             for (m, k) in KERNEL.iter().enumerate() {
-                let s = rows[taps[m] * hw + x];
+                let s = taps[m][x];
                 for c in 0..C {
                     acc[c] += k * s[c];
                 }
             }
-            out[y * hw + x] = acc;
+            *o = acc;
         }
-    }
+    });
     (half, out)
 }
 
@@ -297,19 +338,21 @@ fn expand_taps(i: usize) -> [(isize, f32); 3] {
 
 /// The Burt–Adelson expand: upsample `src` (on `coarse`, the [`Grid::half`] of `fine`)
 /// to `fine` with [`KERNEL`] interpolation; the inverse step of [`reduce`]. Each
-/// upsampled texel goes to `sink(index, value)` in row-major order, so callers that
-/// only combine it with another level need no full-resolution buffer of it.
-pub(super) fn expand_each<const C: usize>(
+/// upsampled row goes to `sink(y, row)` (rows in parallel, each with its own scratch
+/// row), so callers that only combine it with another level need no full-resolution
+/// buffer of it.
+pub(super) fn expand_rows<const C: usize, T: Send>(
     coarse: Grid,
     src: &[[f32; C]],
     fine: Grid,
-    mut sink: impl FnMut(usize, [f32; C]),
+    rows_out: impl IndexedParallelIterator<Item = T>,
+    sink: impl Fn(usize, &[[f32; C]], T) + Sync + Send,
 ) {
     let (cw, fw) = (coarse.width, fine.width);
     let mut rows = vec![[0.0f32; C]; fw * coarse.height];
-    for y in 0..coarse.height {
+    rows.par_chunks_mut(fw).enumerate().for_each(|(y, out)| {
         let line = &src[y * cw..(y + 1) * cw];
-        for x in 0..fw {
+        for (x, o) in out.iter_mut().enumerate() {
             let mut acc = [0.0f32; C];
             for (j, k) in expand_taps(x) {
                 let s = line[coarse.col(j)];
@@ -317,22 +360,29 @@ pub(super) fn expand_each<const C: usize>(
                     acc[c] += k * s[c];
                 }
             }
-            rows[y * fw + x] = acc;
+            *o = acc;
         }
-    }
-    for y in 0..fine.height {
-        let taps = expand_taps(y).map(|(j, k)| (coarse.row(j), k));
-        for x in 0..fw {
-            let mut acc = [0.0f32; C];
-            for &(r, k) in &taps {
-                let s = rows[r * fw + x];
-                for c in 0..C {
-                    acc[c] += k * s[c];
+    });
+    rows_out.enumerate().for_each_init(
+        || vec![[0.0f32; C]; fw],
+        |buf, (y, item)| {
+            let taps = expand_taps(y).map(|(j, k)| {
+                let r = coarse.row(j);
+                (&rows[r * fw..(r + 1) * fw], k)
+            });
+            for (x, o) in buf.iter_mut().enumerate() {
+                let mut acc = [0.0f32; C];
+                for &(r, k) in &taps {
+                    let s = r[x];
+                    for c in 0..C {
+                        acc[c] += k * s[c];
+                    }
                 }
+                *o = acc;
             }
-            sink(y * fw + x, acc);
-        }
-    }
+            sink(y, buf, item);
+        },
+    );
 }
 
 /// The multiband blend in progress: per level, the weighted sum of the views' Laplacian
@@ -360,37 +410,57 @@ impl BlendPyramid {
     /// Adds one view: its colour (filled everywhere) and normalised weight map.
     /// Transient memory beyond the two inputs: about 10 bytes per texel of the finest
     /// level (the next level and the expand filter's half-resolution rows).
-    pub fn add(&mut self, colour: Vec<[f32; 3]>, weight: Vec<[f32; 1]>) {
+    pub fn add(&mut self, colour: &[[f32; 3]], weight: &[[f32; 1]]) {
         let top = self.levels.len() - 1;
-        let mut g = colour;
-        let mut w = weight;
+        // The current level's colour and weight: the caller's buffers at the finest level,
+        // then the reduced levels.
+        let (mut g_own, mut w_own): (Vec<[f32; 3]>, Vec<[f32; 1]>) = (Vec::new(), Vec::new());
         for l in 0..=top {
+            let (g, w): (&[[f32; 3]], &[[f32; 1]]) = if l == 0 {
+                (colour, weight)
+            } else {
+                (&g_own, &w_own)
+            };
             let grid = self.levels[l].0;
+            let fw = grid.width;
             if l < top {
-                let (half, g_next) = reduce(grid, &g);
-                let (_, w_next) = reduce(grid, &w);
+                let ((half, g_next), (_, w_next)) =
+                    rayon::join(|| reduce(grid, g), || reduce(grid, w));
                 let (_, num, den) = &mut self.levels[l];
                 // The band is g − expand(g_next), weighted by this level's weight.
-                expand_each(half, &g_next, grid, |i, up| {
-                    let a = w[i][0];
-                    if a != 0.0 {
-                        for c in 0..3 {
-                            num[i][c] += a * (g[i][c] - up[c]);
+                let (g_ref, w_ref) = (g, w);
+                expand_rows(
+                    half,
+                    &g_next,
+                    grid,
+                    num.par_chunks_mut(fw).zip(den.par_chunks_mut(fw)),
+                    |y, up, (num, den)| {
+                        let (g, w) = (&g_ref[y * fw..], &w_ref[y * fw..]);
+                        for x in 0..fw {
+                            let a = w[x][0];
+                            if a != 0.0 {
+                                for c in 0..3 {
+                                    num[x][c] += a * (g[x][c] - up[x][c]);
+                                }
+                                den[x][0] += a;
+                            }
                         }
-                        den[i][0] += a;
-                    }
-                });
-                g = g_next;
-                w = w_next;
+                    },
+                );
+                g_own = g_next;
+                w_own = w_next;
             } else {
                 let (_, num, den) = &mut self.levels[l];
-                for i in 0..grid.len() {
-                    let a = w[i][0];
-                    for c in 0..3 {
-                        num[i][c] += a * g[i][c];
-                    }
-                    den[i][0] += a;
-                }
+                num.par_iter_mut()
+                    .zip(den.par_iter_mut())
+                    .zip(g.par_iter().zip(w.par_iter()))
+                    .for_each(|((num, den), (g, w))| {
+                        let a = w[0];
+                        for c in 0..3 {
+                            num[c] += a * g[c];
+                        }
+                        den[0] += a;
+                    });
             }
         }
     }
@@ -398,23 +468,36 @@ impl BlendPyramid {
     /// Divides each band by its weight (0 where no view has weight) and collapses the
     /// pyramid into the finest level.
     pub fn collapse(self) -> Vec<[f32; 3]> {
-        let band = |n: [f32; 3], d: [f32; 1]| -> [f32; 3] {
+        fn band(n: [f32; 3], d: [f32; 1]) -> [f32; 3] {
             if d[0] > 1e-12 {
                 let s = 1.0 / d[0];
                 [n[0] * s, n[1] * s, n[2] * s]
             } else {
                 [0.0; 3]
             }
-        };
+        }
         let mut levels = self.levels;
         let (mut grid, num, den) = levels.pop().expect("at least one level");
-        let mut out: Vec<[f32; 3]> = num.iter().zip(&den).map(|(&n, &d)| band(n, d)).collect();
+        let mut out: Vec<[f32; 3]> = num
+            .par_iter()
+            .zip(&den)
+            .map(|(&n, &d)| band(n, d))
+            .collect();
         while let Some((fine, mut num, den)) = levels.pop() {
             // The finer band, divided by its weight in place, plus the expanded result.
-            expand_each(grid, &out, fine, |i, up| {
-                let b = band(num[i], den[i]);
-                num[i] = [b[0] + up[0], b[1] + up[1], b[2] + up[2]];
-            });
+            let fw = fine.width;
+            expand_rows(
+                grid,
+                &out,
+                fine,
+                num.par_chunks_mut(fw).zip(den.par_chunks(fw)),
+                |_, up, (num, den)| {
+                    for x in 0..fw {
+                        let b = band(num[x], den[x]);
+                        num[x] = [b[0] + up[x][0], b[1] + up[x][1], b[2] + up[x][2]];
+                    }
+                },
+            );
             out = num;
             grid = fine;
         }
@@ -427,7 +510,9 @@ impl BlendPyramid {
 /// so the gutter around a UV island repeats the island's edge texels.
 pub(super) fn dilate(grid: Grid, colour: &mut [[f32; 3]], inside: &[bool], rings: u32) {
     let mut done = inside.to_vec();
+    // In index order (rayon's collect keeps it).
     let mut frontier: Vec<usize> = (0..grid.len())
+        .into_par_iter()
         .filter(|&i| inside[i] && grid.neighbours(i).any(|j| !inside[j]))
         .collect();
     for _ in 0..rings {
@@ -478,7 +563,7 @@ mod tests {
         for wrap_x in [false, true] {
             let g = Grid { wrap_x, ..G };
             let mut blend = BlendPyramid::new(g, 3);
-            blend.add(colour.clone(), vec![[1.0]; g.len()]);
+            blend.add(&colour, &vec![[1.0]; g.len()]);
             let out = blend.collapse();
             for (a, b) in out.iter().zip(&colour) {
                 for c in 0..3 {

@@ -33,14 +33,19 @@
 //!    and mip-mapped lookups at island edges stay on the island's colours.
 //!
 //! Memory (N² texels, K views, 4-byte floats), at the peak — adding a view to the
-//! blend: the texel map 12 B/texel, the feathers 2K B, `Σ w` 4 B, the provenance 2 B,
-//! the running numerator/denominator pyramids 16 × 4/3 ≈ 21 B, the view's texture and
-//! weight 16 B and the pyramid step's temporaries about 10 B: ≈ (65 + 2K) B/texel. With
-//! 5 views that is about 80 MB at 1024², 315 MB at 2048² and 1.3 GB at 4096²; before
-//! that, while valid texels are found, one view's z-buffer (20 B per photo pixel) is
-//! held. Never more than one view's pyramid exists at a time.
+//! blend: the texel map 12 B/texel, the surface point and normal behind every texel
+//! (computed once, 48 B), the feathers 2K B, `Σ w` 4 B, the provenance 2 B, the running
+//! numerator/denominator pyramids 16 × 4/3 ≈ 21 B, the view's texture and weight 17 B
+//! (one set of buffers reused for all views) and the pyramid step's temporaries about
+//! 10 B: ≈ (115 + 2K) B/texel. With 5 views that is about 130 MB at 1024², 520 MB at
+//! 2048² and 2.1 GB at 4096²; before that, while valid texels are found, the views'
+//! z-buffers (20 B per photo pixel) are held, several at once (views run in parallel).
+//! Never more than one view's pyramid exists at a time.
 //!
-//! Everything runs on one thread in a fixed order: the result depends only on the input.
+//! Work runs on the rayon thread pool: the views' visibility passes in parallel, and
+//! within every step rows (or fixed chunks of rows) of texels. Sums over texels are
+//! taken per fixed chunk of rows and reduced in row order, so the result depends only on
+//! the input, never on the number of threads.
 
 mod atlas;
 mod fusion;
