@@ -462,32 +462,13 @@ pub fn deform(
         .iter()
         .zip(&values)
         .zip(&binding.bindings)
-        .map(|((c, d), b)| (point_on(template, b.point, &out) - (c + d)).norm())
+        .map(|((c, d), b)| (template.surface_point_on(b.point, &out) - (c + d)).norm())
         .collect();
     Ok(Deformation {
         positions: out,
         residuals,
         levels,
     })
-}
-
-/// A surface point evaluated on new positions of the template's mesh.
-fn point_on(template: &Template, point: SurfacePoint, positions: &[Point3<f64>]) -> Point3<f64> {
-    let mesh = &template.mesh;
-    match point {
-        SurfacePoint::Vertex(p) => positions[p as usize],
-        SurfacePoint::Barycentric { triangle, weights } => {
-            let tri = mesh.triangles[triangle as usize];
-            let sum = tri
-                .iter()
-                .zip(weights)
-                .map(|(&v, w)| {
-                    positions[mesh.vertex_position[v as usize] as usize].coords * f64::from(w)
-                })
-                .sum::<Vector3<f64>>();
-            Point3::from(sum)
-        }
-    }
 }
 
 /// Landmark positions (centres) and their displacements, in scheme order.

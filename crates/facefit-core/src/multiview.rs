@@ -1210,17 +1210,20 @@ fn bundle_adjust(
         iterations += 1;
         // The mirror plane follows the landmarks; within an iteration it is fixed.
         let mirror = Mirror::fit(points, landmarks, &observed);
-        let cost = total_cost(
-            work,
-            points,
-            prior,
-            landmarks,
-            &observed,
-            sigma_g,
-            config,
-            model_prior.as_ref(),
-            &mirror,
-        );
+        let cost_of = |work: &[WorkView], points: &[Point3<f64>]| {
+            total_cost(
+                work,
+                points,
+                prior,
+                landmarks,
+                &observed,
+                sigma_g,
+                config,
+                model_prior.as_ref(),
+                &mirror,
+            )
+        };
+        let cost = cost_of(work, points);
         // Normal equations: camera block u, landmark blocks v_b, coupling w_b.
         let mut u = DMatrix::<f64>::zeros(c, c);
         let mut gc = DVector::<f64>::zeros(c);
@@ -1362,17 +1365,7 @@ fn bundle_adjust(
                         Vector3::new(step_b[3 * slot], step_b[3 * slot + 1], step_b[3 * slot + 2]);
                 }
             }
-            let cand_cost = total_cost(
-                &cand_work,
-                &cand_points,
-                prior,
-                landmarks,
-                &observed,
-                sigma_g,
-                config,
-                model_prior.as_ref(),
-                &mirror,
-            );
+            let cand_cost = cost_of(&cand_work, &cand_points);
             if cand_cost.is_finite() && cand_cost < cost {
                 let gain = (cost - cand_cost) / cost.max(1e-300);
                 for (w, cw) in work.iter_mut().zip(cand_work) {

@@ -12,7 +12,7 @@ use facefit_core::multiview::{
     ViewObservations, solve, solve_with_model,
 };
 use facefit_core::raster;
-use facefit_core::template::{self, SurfacePoint, Template};
+use facefit_core::template::{self, Template};
 use nalgebra::{Point2, Point3, Vector3};
 
 const WIDTH: u32 = 1600;
@@ -79,7 +79,7 @@ fn scene_with(
         .unwrap()
         .bindings
         .iter()
-        .map(|b| surface_point(t, &positions, b.point))
+        .map(|b| t.surface_point_on(b.point, &positions))
         .collect();
     let mut rng = Rng(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
     let shared = 1.2 * f64::from(WIDTH) * Rng(seed ^ 0x5555).range(0.9, 1.1);
@@ -102,23 +102,6 @@ fn scene_with(
         positions,
         landmarks,
         cameras,
-    }
-}
-
-fn surface_point(t: &Template, positions: &[Point3<f64>], point: SurfacePoint) -> Point3<f64> {
-    match point {
-        SurfacePoint::Vertex(p) => positions[p as usize],
-        SurfacePoint::Barycentric { triangle, weights } => {
-            let tri = t.mesh.triangles[triangle as usize];
-            Point3::from(
-                tri.iter()
-                    .zip(weights)
-                    .map(|(&v, w)| {
-                        positions[t.mesh.vertex_position[v as usize] as usize].coords * f64::from(w)
-                    })
-                    .sum::<Vector3<f64>>(),
-            )
-        }
     }
 }
 

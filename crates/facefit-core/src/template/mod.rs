@@ -107,13 +107,20 @@ impl Template {
 
     /// The 3D position of a surface point on the current mesh.
     pub fn surface_point(&self, point: SurfacePoint) -> Point3<f64> {
+        self.surface_point_on(point, &self.mesh.positions)
+    }
+
+    /// The 3D position of a surface point on other positions of the same mesh (one per
+    /// template position, e.g. a deformed head).
+    pub fn surface_point_on(&self, point: SurfacePoint, positions: &[Point3<f64>]) -> Point3<f64> {
         match point {
-            SurfacePoint::Vertex(p) => self.mesh.positions[p as usize],
+            SurfacePoint::Vertex(p) => positions[p as usize],
             SurfacePoint::Barycentric { triangle, weights } => {
                 let tri = self.mesh.triangles[triangle as usize];
                 let mut acc = Vector3::zeros();
-                for (v, w) in tri.iter().zip(weights) {
-                    acc += self.mesh.vertex(*v).coords * f64::from(w);
+                for (&v, w) in tri.iter().zip(weights) {
+                    let p = self.mesh.vertex_position[v as usize] as usize;
+                    acc += positions[p].coords * f64::from(w);
                 }
                 Point3::from(acc)
             }
