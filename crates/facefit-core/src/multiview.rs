@@ -79,9 +79,14 @@ pub struct SolveConfig {
     pub estimate_k1: bool,
     /// Observations beyond this many robust σ are outliers.
     pub outlier_sigmas: f64,
-    /// Silhouette landmarks (ibug68 jaw contour) are used only in views whose nominal
-    /// yaw is at most this (degrees); elsewhere they slide over the surface.
+    /// Silhouette landmarks (ibug68 jaw contour) are fixed surface points only in views
+    /// whose nominal yaw is at most this (degrees); elsewhere they slide over the surface
+    /// and are matched to the template's occluding contour for the current pose.
     pub silhouette_max_yaw_deg: f64,
+    /// A silhouette landmark farther than this (pixels) from every point of the
+    /// predicted occluding contour lies on no contour the template explains (it is on
+    /// the face, or the contour is hidden) and is dropped with a warning.
+    pub silhouette_gate_px: f64,
     pub max_iterations: usize,
 }
 
@@ -99,6 +104,7 @@ impl Default for SolveConfig {
             estimate_k1: false,
             outlier_sigmas: 4.0,
             silhouette_max_yaw_deg: 15.0,
+            silhouette_gate_px: 8.0,
             max_iterations: 100,
         }
     }
@@ -115,6 +121,10 @@ pub struct RecoveredView {
     pub residuals: Vec<(usize, f64)>,
     /// Landmarks dropped as outliers, with their error before dropping (pixels).
     pub outliers: Vec<(usize, f64)>,
+    /// Silhouette landmarks matched to the occluding contour (scheme index): signed
+    /// distance from the contour across it, pixels. Not part of `rms_px` or
+    /// `residuals`, which are about fixed surface points.
+    pub contour: Vec<(usize, f64)>,
 }
 
 /// A similarity x ↦ s R x + t.
@@ -333,7 +343,8 @@ impl fmt::Display for SolveWarning {
             SolveWarning::SilhouetteDropped { view, count } => write!(
                 f,
                 "view {}: {count} jaw-contour (silhouette) landmarks are not fixed surface \
-                 points in this view and were ignored",
+                 points in this view and lie on no occluding contour of the template: \
+                 ignored",
                 view.name()
             ),
             SolveWarning::Outlier {
@@ -413,6 +424,33 @@ struct WorkView {
     /// (landmark, pixel).
     obs: Vec<(usize, Point2<f64>)>,
     outliers: Vec<(usize, f64)>,
+    /// Silhouette landmarks of a non-frontal view: (landmark, pixel), matched to the
+    /// occluding contour into `contour` each round.
+    silhouette: Vec<(usize, Point2<f64>)>,
+    contour: Vec<ContourObs>,
+}
+
+/// A silhouette landmark of a non-frontal view as a constraint across a curve: an
+/// observation of the point `offset` from the landmark's 3D point that constrains only
+/// the image direction across the curve (`normal`); along it the landmark slides freely.
+///
+/// On the side of the jaw turned toward the camera the contour landmarks still follow
+/// the jaw line (the curve through the jaw landmarks; offset zero), but where along it
+/// an annotator puts them depends on the view: the curve's tangent is free (eos slides
+/// them over its model contour the same way). On the side turned away they follow the
+/// occluding contour, which moves over the cheek with the pose: there the curve is the
+/// template's occluding contour for the current camera, `offset` is the contour point's
+/// offset from the landmark on the template (so the contour moves with the subject's
+/// estimated jaw).
+#[derive(Debug, Clone, Copy)]
+struct ContourObs {
+    landmark: usize,
+    pixel: Point2<f64>,
+    offset: Vector3<f64>,
+    normal: nalgebra::Vector2<f64>,
+    /// The band edge the occluding-contour point lies on; `None` on the jaw line (to
+    /// tell when a match changes).
+    edge: Option<u32>,
 }
 
 /// Recovers the cameras of `views` and the 3D landmarks of `scheme` on `template`, with
@@ -469,7 +507,7 @@ pub fn solve_with_model(
             });
         }
         let mut obs: Vec<(usize, Point2<f64>)> = Vec::with_capacity(v.landmarks.len());
-        let mut silhouettes = 0;
+        let mut silhouette = Vec::new();
         let nominal = v.yaw_hint_deg.unwrap_or(v.view.nominal_yaw_deg());
         for (lname, p) in &v.landmarks {
             let i = binding
@@ -500,16 +538,10 @@ pub fn solve_with_model(
                 continue;
             }
             if landmarks[i].silhouette && nominal.abs() > config.silhouette_max_yaw_deg {
-                silhouettes += 1;
+                silhouette.push((i, *p));
                 continue;
             }
             obs.push((i, *p));
-        }
-        if silhouettes > 0 {
-            warnings.push(SolveWarning::SilhouetteDropped {
-                view: v.view,
-                count: silhouettes,
-            });
         }
         if obs.len() < MIN_LANDMARKS {
             rejected.push(format!(
@@ -540,6 +572,8 @@ pub fn solve_with_model(
                 focal_sigma,
                 obs,
                 outliers: Vec::new(),
+                silhouette,
+                contour: Vec::new(),
             }),
             None => {
                 rejected.push(format!("{name}: no camera explains its landmarks"));
@@ -564,9 +598,28 @@ pub fn solve_with_model(
     let n = prior.len();
     let sigma_g = config.prior_sigma * face_width;
     let mut points = triangulate(&work, &prior, n);
+    // The jaw line, for silhouette landmarks outside the frontal view, and the skin
+    // around it for those on the side turned away (built only when one is).
+    let jaw = work
+        .iter()
+        .any(|w| !w.silhouette.is_empty())
+        .then(|| jaw_lines(template, binding));
+    let band_cell = std::cell::OnceCell::new();
+    let band = || {
+        band_cell
+            .get_or_init(|| {
+                ContourBand::new(template, landmarks, &prior, CONTOUR_RADIUS * face_width)
+            })
+            .as_ref()
+    };
     let mut iterations = 0;
+    let mut rematches = 0;
+    let mut model_cache = None;
     // Rounds: solve, then drop outliers and reject bad views, until nothing changes.
-    for _round in 0..12 {
+    for _round in 0..16 {
+        // Before the silhouettes are first matched the cameras need only be close enough
+        // to match them against; the solve after matching converges fully.
+        let coarse = jaw.is_some() && rematches == 0;
         iterations += bundle_adjust(
             &mut work,
             &mut points,
@@ -575,7 +628,22 @@ pub fn solve_with_model(
             sigma_g,
             config,
             model,
+            &mut model_cache,
+            if coarse { 1e-2 } else { 1e-9 },
         );
+        // The occluding contour depends on the pose: once the cameras are known from the
+        // fixed landmarks, match the silhouette landmarks to the contour of the current
+        // cameras and solve again, until the matches settle (as eos does per fitting
+        // iteration).
+        if let Some(jaw) = &jaw
+            && rematches < MAX_CONTOUR_MATCHES
+        {
+            rematches += 1;
+            let gate = config.silhouette_gate_px;
+            if match_contours(&mut work, &points, &prior, jaw, &band, gate) || coarse {
+                continue;
+            }
+        }
         let mut changed = false;
         // Outliers against the robust noise level of all observations.
         let errors: Vec<f64> = work
@@ -645,13 +713,29 @@ pub fn solve_with_model(
     }
 
     let mut observed = vec![0usize; n];
+    let mut on_contour = vec![false; n];
     for w in &work {
         for &(i, _) in &w.obs {
             observed[i] += 1;
         }
+        for c in &w.contour {
+            on_contour[c.landmark] = true;
+        }
+        let dropped = w.silhouette.len() - w.contour.len();
+        if dropped > 0 {
+            warnings.push(SolveWarning::SilhouetteDropped {
+                view: w.view,
+                count: dropped,
+            });
+        }
     }
-    let seen: Vec<usize> = (0..n).filter(|&i| observed[i] > 0).collect();
-    let unseen: Vec<usize> = (0..n).filter(|&i| observed[i] == 0).collect();
+    // A landmark seen only as a silhouette is still estimated (across its contours).
+    let seen: Vec<usize> = (0..n)
+        .filter(|&i| observed[i] > 0 || on_contour[i])
+        .collect();
+    let unseen: Vec<usize> = (0..n)
+        .filter(|&i| observed[i] == 0 && !on_contour[i])
+        .collect();
     for &i in &unseen {
         points[i] = prior[i];
     }
@@ -689,6 +773,14 @@ pub fn solve_with_model(
                 .map(|&(i, p)| (i, pixel_error(&w.camera, &points[i], &p)))
                 .collect(),
             outliers: w.outliers.clone(),
+            contour: w
+                .contour
+                .iter()
+                .map(|c| {
+                    let d = contour_distance(&w.camera, &points[c.landmark], c);
+                    (c.landmark, d.unwrap_or(f64::INFINITY))
+                })
+                .collect(),
         })
         .collect();
     Ok(Reconstruction {
@@ -729,6 +821,327 @@ fn view_rms(w: &WorkView, points: &[Point3<f64>]) -> f64 {
         .map(|&(i, p)| pixel_error(&w.camera, &points[i], &p).powi(2))
         .sum();
     (sum / w.obs.len().max(1) as f64).sqrt()
+}
+
+/// Radius of the skin searched for a silhouette landmark's contour point, as a fraction
+/// of face width, around the landmark's template point: at 45° the cheek's contour lies
+/// a few centimetres medial to the frontal one the landmark is bound to.
+const CONTOUR_RADIUS: f64 = 0.25;
+
+/// A silhouette landmark whose surface normal is within acos(this) of the direction to
+/// the camera is on the side of the jaw turned toward it (the jaw line), else on the
+/// side turned away (the occluding contour).
+const NEAR_SIDE_COS: f64 = 0.0;
+
+/// How many times the silhouette landmarks are re-matched to the contour of the
+/// current cameras (each followed by a solve; the matches normally settle in two).
+const MAX_CONTOUR_MATCHES: usize = 1;
+
+/// The template's skin around its silhouette landmarks, with area-weighted vertex
+/// normals and its edges, to find the occluding contour for a camera: the curve where
+/// n · (X − C) changes sign, found with sub-edge precision on every edge whose ends face
+/// opposite ways (eos matches to the nearest contour vertex; an edge crossing is the same
+/// without the mesh's spacing in it).
+struct ContourBand {
+    positions: Vec<Point3<f64>>,
+    normals: Vec<Vector3<f64>>,
+    edges: Vec<[u32; 2]>,
+    /// Per scheme landmark: the edges within the radius of its template point (empty
+    /// unless it is a silhouette landmark).
+    near: Vec<Vec<u32>>,
+}
+
+/// A silhouette landmark's place on the jaw line: the template's surface normal there
+/// and its neighbours along the line (the adjacent silhouette landmarks of the scheme,
+/// itself at an end).
+#[derive(Debug, Clone, Copy)]
+struct JawLine {
+    normal: Vector3<f64>,
+    prev: usize,
+    next: usize,
+}
+
+/// The jaw line of each silhouette landmark of `binding` (`None` for the others).
+fn jaw_lines(
+    template: &Template,
+    binding: &crate::template::SchemeBinding,
+) -> Vec<Option<JawLine>> {
+    let landmarks = &binding.scheme.landmarks;
+    let mesh = &template.mesh;
+    let is_sil = |k: usize| landmarks.get(k).is_some_and(|l| l.silhouette);
+    // Normals of landmarks bound to a vertex: the area-weighted sum around it.
+    let mut at_vertex: Vec<(u32, Vector3<f64>)> = binding
+        .bindings
+        .iter()
+        .enumerate()
+        .filter_map(|(i, b)| match b.point {
+            SurfacePoint::Vertex(p) if is_sil(i) => Some((p, Vector3::zeros())),
+            _ => None,
+        })
+        .collect();
+    if !at_vertex.is_empty() {
+        // Position → its entry in `at_vertex`, so one pass over the triangles does.
+        let mut slot = vec![usize::MAX; mesh.positions.len()];
+        for (k, &(p, _)) in at_vertex.iter().enumerate() {
+            if let Some(s) = slot.get_mut(p as usize) {
+                *s = k;
+            }
+        }
+        for t in 0..mesh.triangles.len() {
+            for v in mesh.triangles[t] {
+                let k = mesh
+                    .vertex_position
+                    .get(v as usize)
+                    .and_then(|&p| slot.get(p as usize).copied())
+                    .unwrap_or(usize::MAX);
+                if k != usize::MAX {
+                    at_vertex[k].1 += mesh.face_normal(t);
+                }
+            }
+        }
+    }
+    (0..landmarks.len())
+        .map(|i| {
+            if !is_sil(i) {
+                return None;
+            }
+            let normal = match binding.bindings[i].point {
+                SurfacePoint::Vertex(p) => at_vertex.iter().find(|(q, _)| *q == p)?.1,
+                SurfacePoint::Barycentric { triangle, .. } => ((triangle as usize)
+                    < mesh.triangles.len())
+                .then(|| mesh.face_normal(triangle as usize))?,
+            };
+            let prev = if i > 0 && is_sil(i - 1) { i - 1 } else { i };
+            let next = if is_sil(i + 1) { i + 1 } else { i };
+            (prev != next && normal.norm() > 0.0).then(|| JawLine {
+                normal: normal.normalize(),
+                prev,
+                next,
+            })
+        })
+        .collect()
+}
+
+impl ContourBand {
+    fn new(
+        template: &Template,
+        landmarks: &[crate::landmarks::LandmarkDef],
+        prior: &[Point3<f64>],
+        radius: f64,
+    ) -> Option<ContourBand> {
+        let anchors: Vec<usize> = (0..landmarks.len())
+            .filter(|&i| landmarks[i].silhouette)
+            .collect();
+        if anchors.is_empty() {
+            return None;
+        }
+        let mesh = &template.mesh;
+        let r2 = radius * radius;
+        let mut local = vec![u32::MAX; mesh.positions.len()];
+        let mut positions = Vec::new();
+        // The anchors' box grown by the radius rejects most of the head at once.
+        let (mut lo, mut hi) = (prior[anchors[0]], prior[anchors[0]]);
+        for &i in &anchors {
+            lo = lo.inf(&prior[i]);
+            hi = hi.sup(&prior[i]);
+        }
+        let pad = Vector3::repeat(radius);
+        let (lo, hi) = (lo - pad, hi + pad);
+        for (p, x) in mesh.positions.iter().enumerate() {
+            let inside = (0..3).all(|a| x[a] >= lo[a] && x[a] <= hi[a]);
+            if inside && anchors.iter().any(|&i| (x - prior[i]).norm_squared() <= r2) {
+                local[p] = positions.len() as u32;
+                positions.push(*x);
+            }
+        }
+        let mut normals = vec![Vector3::zeros(); positions.len()];
+        let mut edges = Vec::new();
+        for (part, kind) in mesh.parts.iter().zip(&template.part_kinds) {
+            if *kind != crate::template::PartKind::Skin {
+                continue;
+            }
+            for t in part.triangles.clone() {
+                let Some(tri) = mesh.triangles.get(t) else {
+                    continue;
+                };
+                let v = tri.map(|r| {
+                    mesh.vertex_position.get(r as usize).map_or(u32::MAX, |&p| {
+                        local.get(p as usize).copied().unwrap_or(u32::MAX)
+                    })
+                });
+                if v.contains(&u32::MAX) {
+                    continue;
+                }
+                let [a, b, c] = v.map(|k| positions[k as usize]);
+                // Twice the area times the unit normal.
+                let normal = (b - a).cross(&(c - a));
+                for k in 0..3 {
+                    normals[v[k] as usize] += normal;
+                    let (e0, e1) = (v[k], v[(k + 1) % 3]);
+                    if e0 != e1 {
+                        edges.push([e0.min(e1), e0.max(e1)]);
+                    }
+                }
+            }
+        }
+        // An inner edge is listed once from each of its triangles; a duplicate finds the
+        // same crossing, so the list is left as it is rather than sorted.
+        for n in &mut normals {
+            let len = n.norm();
+            if len > 0.0 {
+                *n /= len;
+            }
+        }
+        let near = (0..landmarks.len())
+            .map(|i| {
+                if !landmarks[i].silhouette {
+                    return Vec::new();
+                }
+                (0..edges.len() as u32)
+                    .filter(|&e| {
+                        let [a, b] = edges[e as usize];
+                        let mid = Point3::from(
+                            (positions[a as usize].coords + positions[b as usize].coords) / 2.0,
+                        );
+                        (mid - prior[i]).norm_squared() <= r2
+                    })
+                    .collect()
+            })
+            .collect();
+        Some(ContourBand {
+            positions,
+            normals,
+            edges,
+            near,
+        })
+    }
+
+    /// The point of the occluding contour for `camera` nearest in the image to `pixel`,
+    /// among the edges near landmark `i`, with the band moved by `shift` (the landmark's
+    /// current offset from the template): the match and its image distance.
+    fn nearest(
+        &self,
+        camera: &Camera,
+        i: usize,
+        anchor: &Point3<f64>,
+        shift: Vector3<f64>,
+        pixel: &Point2<f64>,
+    ) -> Option<(ContourObs, f64)> {
+        let centre = camera.centre();
+        let mut best: Option<(ContourObs, f64)> = None;
+        for &e in &self.near[i] {
+            let [a, b] = self.edges[e as usize].map(|k| k as usize);
+            let (xa, xb) = (self.positions[a] + shift, self.positions[b] + shift);
+            let sa = self.normals[a].dot(&(xa - centre));
+            let sb = self.normals[b].dot(&(xb - centre));
+            if sa * sb >= 0.0 {
+                continue;
+            }
+            let t = sa / (sa - sb);
+            let x = xa + (xb - xa) * t;
+            let Some(q) = camera.project(&x) else {
+                continue;
+            };
+            let d = (q - pixel).norm();
+            if best.as_ref().is_some_and(|(_, bd)| *bd <= d) {
+                continue;
+            }
+            let n = (self.normals[a] * (1.0 - t) + self.normals[b] * t).normalize();
+            let Some(normal) = image_direction(camera, &x, &n) else {
+                continue;
+            };
+            best = Some((
+                ContourObs {
+                    landmark: i,
+                    pixel: *pixel,
+                    offset: x - shift - anchor,
+                    normal,
+                    edge: Some(e),
+                },
+                d,
+            ));
+        }
+        best
+    }
+}
+
+/// The unit image direction in which a small step along `dir` at world point `x` moves
+/// its pixel (pinhole; distortion neglected).
+fn image_direction(
+    camera: &Camera,
+    x: &Point3<f64>,
+    dir: &Vector3<f64>,
+) -> Option<nalgebra::Vector2<f64>> {
+    let q = camera.to_camera(x);
+    let d = camera.rotation * dir;
+    if q.z <= 1e-9 {
+        return None;
+    }
+    let v = nalgebra::Vector2::new(d.x * q.z - q.x * d.z, d.y * q.z - q.y * d.z);
+    let len = v.norm();
+    (len > 1e-12).then(|| v / len)
+}
+
+/// Signed distance (pixels) of a silhouette landmark from its contour point's image,
+/// across the contour; `None` behind the camera.
+fn contour_distance(camera: &Camera, point: &Point3<f64>, c: &ContourObs) -> Option<f64> {
+    camera
+        .project(&(point + c.offset))
+        .map(|q| c.normal.dot(&(q - c.pixel)))
+}
+
+/// Matches every view's silhouette landmarks to the nearest point of the occluding
+/// contour of its current camera, dropping those farther than `gate_px`; returns whether
+/// any match changed (another landmark, or another edge of the contour).
+fn match_contours<'a>(
+    work: &mut [WorkView],
+    points: &[Point3<f64>],
+    prior: &[Point3<f64>],
+    jaw: &[Option<JawLine>],
+    band: &dyn Fn() -> Option<&'a ContourBand>,
+    gate_px: f64,
+) -> bool {
+    let mut changed = false;
+    for w in work.iter_mut() {
+        let centre = w.camera.centre();
+        let matched: Vec<ContourObs> = w
+            .silhouette
+            .iter()
+            .filter_map(|&(i, pixel)| {
+                let line = jaw.get(i).copied().flatten()?;
+                let toward = (centre - points[i]).normalize();
+                if line.normal.dot(&toward) > NEAR_SIDE_COS {
+                    // The jaw line, turned toward the camera.
+                    let tangent = points[line.next] - points[line.prev];
+                    let along = image_direction(&w.camera, &points[i], &tangent)?;
+                    let c = ContourObs {
+                        landmark: i,
+                        pixel,
+                        offset: Vector3::zeros(),
+                        normal: nalgebra::Vector2::new(-along.y, along.x),
+                        edge: None,
+                    };
+                    contour_distance(&w.camera, &points[i], &c)
+                        .filter(|d| d.abs() <= gate_px)
+                        .map(|_| c)
+                } else {
+                    let shift = points[i] - prior[i];
+                    band()?
+                        .nearest(&w.camera, i, &prior[i], shift, &pixel)
+                        .filter(|&(_, d)| d <= gate_px)
+                        .map(|(c, _)| c)
+                }
+            })
+            .collect();
+        let same = matched.len() == w.contour.len()
+            && matched
+                .iter()
+                .zip(&w.contour)
+                .all(|(a, b)| a.landmark == b.landmark && a.edge == b.edge);
+        changed |= !same;
+        w.contour = matched;
+    }
+    changed
 }
 
 /// Removes the view with the largest reprojection RMS above `bound` (never the last
@@ -1057,6 +1470,12 @@ fn total_cost(
             let e = pixel_error(&w.camera, &points[i], &p).min(1e6) / config.sigma_px;
             cost += 2.0 * huber_cost(e, config.huber);
         }
+        for c in &w.contour {
+            let e = contour_distance(&w.camera, &points[c.landmark], c)
+                .map_or(1e6, |d| d.abs().min(1e6))
+                / config.sigma_px;
+            cost += 2.0 * huber_cost(e, config.huber);
+        }
         let lf = (w.camera.focal_px / w.focal0).ln() / w.focal_sigma;
         cost += lf * lf + (w.camera.k1 / K1_SIGMA).powi(2);
     }
@@ -1081,19 +1500,108 @@ fn total_cost(
     cost
 }
 
-/// The shape model's prior over the observed landmarks of one solve.
+/// The shape model's prior over the observed landmarks of one solve: its precision
+/// P = (I − B (σ_r² I + BᵀB)⁻¹ Bᵀ) / σ_r² and the pieces of its low-rank form.
 struct ModelPrior {
     set: Vec<usize>,
     precision: DMatrix<f64>,
+    /// B over the set (3n × K), Bᵀ, and σ_r² (σ_r² I + BᵀB) (K × K).
+    basis: DMatrix<f64>,
+    basis_t: DMatrix<f64>,
+    inner: DMatrix<f64>,
+    s2: f64,
 }
 
 impl ModelPrior {
+    fn new(model: &ShapeModel, set: Vec<usize>) -> ModelPrior {
+        let precision = model.precision(&set);
+        let basis = model.rows(&set);
+        let s2 = model.residual_sigma * model.residual_sigma;
+        let k = basis.ncols();
+        // Products with Bᵀ as plain matrix products: they run on the blocked kernel.
+        let basis_t = basis.transpose();
+        let inner = (DMatrix::<f64>::identity(k, k) * s2 + &basis_t * &basis) * s2;
+        ModelPrior {
+            set,
+            precision,
+            basis,
+            basis_t,
+            inner,
+            s2,
+        }
+    }
+
+    /// The solver of V = Λ + P, with Λ the 3×3-block-diagonal data part of `v` plus the
+    /// damping μ diag(V). P is I/σ_r² less rank K, so with Λ' = Λ + I/σ_r² and
+    /// C = (σ_r² I + BᵀB)⁻¹/σ_r², Woodbury gives V⁻¹ = Λ'⁻¹ + Y G⁻¹ Yᵀ with Y = Λ'⁻¹B
+    /// and G = C⁻¹ − BᵀΛ'⁻¹B = σ_r²(σ_r² I + BᵀB) − BᵀY, positive definite since
+    /// Λ'⁻¹ ≤ σ_r² I. A K×K Cholesky (K identity shapes) instead of a 3n×3n one.
+    fn solver(&self, v: &DMatrix<f64>, mu: f64) -> Option<LowRankSolver> {
+        let blocks = v.nrows() / 3;
+        let mut lam_inv = Vec::with_capacity(blocks);
+        let mut y = DMatrix::<f64>::zeros(v.nrows(), self.basis.ncols());
+        for k in 0..blocks {
+            let mut l: Matrix3<f64> = v.fixed_view::<3, 3>(3 * k, 3 * k).into_owned();
+            for a in 0..3 {
+                let r = 3 * k + a;
+                l[(a, a)] += mu * (v[(r, r)] + self.precision[(r, r)]).max(1e-9) + 1.0 / self.s2;
+            }
+            let li = l.cholesky()?.inverse();
+            y.rows_mut(3 * k, 3)
+                .copy_from(&(li * self.basis.rows(3 * k, 3)));
+            lam_inv.push(li);
+        }
+        let g = (&self.inner - &self.basis_t * &y).cholesky()?;
+        let y_t = y.transpose();
+        Some(LowRankSolver { lam_inv, y, y_t, g })
+    }
+
     /// Stacked X − X⁰ over the set.
     fn offsets(&self, points: &[Point3<f64>], prior: &[Point3<f64>]) -> DVector<f64> {
         DVector::from_fn(3 * self.set.len(), |r, _| {
             let i = self.set[r / 3];
             points[i][r % 3] - prior[i][r % 3]
         })
+    }
+}
+
+/// V⁻¹ in the low-rank form of [`ModelPrior::solver`].
+struct LowRankSolver {
+    lam_inv: Vec<Matrix3<f64>>,
+    y: DMatrix<f64>,
+    y_t: DMatrix<f64>,
+    g: nalgebra::linalg::Cholesky<f64, nalgebra::Dyn>,
+}
+
+impl LowRankSolver {
+    fn solve(&self, r: &DMatrix<f64>) -> DMatrix<f64> {
+        let mut out = &self.y * self.g.solve(&(&self.y_t * r));
+        for (k, li) in self.lam_inv.iter().enumerate() {
+            let part = li * r.rows(3 * k, 3);
+            let mut rows = out.rows_mut(3 * k, 3);
+            rows += part;
+        }
+        out
+    }
+}
+
+/// The solve of one landmark block: dense Cholesky, or the shape model's low-rank form.
+enum BlockSolver {
+    Dense(nalgebra::linalg::Cholesky<f64, nalgebra::Dyn>),
+    LowRank(LowRankSolver),
+}
+
+impl BlockSolver {
+    fn solve(&self, r: &DMatrix<f64>) -> DMatrix<f64> {
+        match self {
+            BlockSolver::Dense(c) => c.solve(r),
+            BlockSolver::LowRank(l) => l.solve(r),
+        }
+    }
+
+    fn solve_vector(&self, r: &DVector<f64>) -> DVector<f64> {
+        let m = DMatrix::from_column_slice(r.len(), 1, r.as_slice());
+        DVector::from_column_slice(self.solve(&m).as_slice())
     }
 }
 
@@ -1154,7 +1662,9 @@ impl Mirror {
 }
 
 /// Levenberg–Marquardt bundle adjustment with the landmark blocks eliminated. Returns
-/// the number of iterations.
+/// the number of iterations (it stops once an accepted step gains less than `min_gain`
+/// of the cost).
+#[allow(clippy::too_many_arguments)]
 fn bundle_adjust(
     work: &mut [WorkView],
     points: &mut [Point3<f64>],
@@ -1163,6 +1673,8 @@ fn bundle_adjust(
     sigma_g: f64,
     config: &SolveConfig,
     model: Option<&ShapeModel>,
+    model_cache: &mut Option<ModelPrior>,
+    min_gain: f64,
 ) -> usize {
     let n = points.len();
     let mut observed = vec![false; n];
@@ -1170,16 +1682,23 @@ fn bundle_adjust(
         for &(i, _) in &w.obs {
             observed[i] = true;
         }
+        for c in &w.contour {
+            observed[c.landmark] = true;
+        }
     }
     // With a shape model every observed landmark is one block (the model couples them);
     // its symmetry is the faces', so the symmetry prior applies only without one.
     let symmetric = config.symmetry_weight > 0.0 && model.is_none();
-    let model_prior = model.map(|m| {
+    // The model's marginal precision over the observed set costs more than an
+    // iteration; the set rarely changes between rounds, so it is kept.
+    if let Some(m) = model {
         let set: Vec<usize> = (0..n).filter(|&i| observed[i]).collect();
-        let precision = m.precision(&set);
-        ModelPrior { set, precision }
-    });
-    let blocks = match &model_prior {
+        if model_cache.as_ref().is_none_or(|c| c.set != set) {
+            *model_cache = Some(ModelPrior::new(m, set));
+        }
+    }
+    let model_prior = model.and(model_cache.as_ref());
+    let blocks = match model_prior {
         Some(m) => vec![m.set.clone()],
         None => blocks(&observed, landmarks, symmetric),
     };
@@ -1219,7 +1738,7 @@ fn bundle_adjust(
                 &observed,
                 sigma_g,
                 config,
-                model_prior.as_ref(),
+                model_prior,
                 &mirror,
             )
         };
@@ -1243,14 +1762,34 @@ fn bundle_adjust(
             idx.push(layout.focal(k));
             idx.extend(layout.k1(k));
             let np = idx.len();
-            for &(i, p) in &w.obs {
-                let Some((pixel, jc, jx)) = observation_jacobian(&w.camera, &points[i]) else {
+            // Fixed surface points, then contour points (the landmark plus its offset to
+            // the contour), whose residual is its component across the contour: with the
+            // projector P = n nᵀ, r ↦ P r and J ↦ P J give exactly that term's normal
+            // equations (Pᵀ P = P).
+            let terms = w
+                .obs
+                .iter()
+                .map(|&(i, p)| (i, p, Vector3::zeros(), None))
+                .chain(
+                    w.contour
+                        .iter()
+                        .map(|c| (c.landmark, c.pixel, c.offset, Some(c.normal))),
+                );
+            for (i, p, offset, normal) in terms {
+                let Some((pixel, jc, jx)) = observation_jacobian(&w.camera, &(points[i] + offset))
+                else {
                     continue;
                 };
-                let r = (pixel - p) / config.sigma_px;
+                let mut r = (pixel - p) / config.sigma_px;
+                let mut jc = jc.columns(0, np).into_owned() / config.sigma_px;
+                let mut jx = jx / config.sigma_px;
+                if let Some(nrm) = normal {
+                    let proj = nrm * nrm.transpose();
+                    r = proj * r;
+                    jc = proj * jc;
+                    jx = proj * jx;
+                }
                 let weight = huber_weight(r.norm(), config.huber);
-                let jc = jc.columns(0, np).into_owned() / config.sigma_px;
-                let jx = jx / config.sigma_px;
                 let (b, slot) = block_of[i];
                 let h_cc = weight * jc.transpose() * &jc;
                 let g_c = weight * jc.transpose() * r;
@@ -1286,9 +1825,9 @@ fn bundle_adjust(
             }
         }
         for (b, members) in blocks.iter().enumerate() {
-            if let Some(m) = &model_prior {
-                // Shape-model prior: dᵀ P d over the one block.
-                v[b] += &m.precision;
+            if let Some(m) = model_prior {
+                // Shape-model prior: dᵀ P d over the one block (its Hessian P enters
+                // the solve in low-rank form, `ModelPrior::solver`; v keeps the data).
                 gb[b] += &m.precision * m.offsets(points, prior);
                 continue;
             }
@@ -1323,20 +1862,26 @@ fn bundle_adjust(
             let mut v_inv = Vec::with_capacity(blocks.len());
             let mut ok = true;
             for b in 0..blocks.len() {
-                let mut vb = v[b].clone();
-                for a in 0..vb.nrows() {
-                    vb[(a, a)] += mu * v[b][(a, a)].max(1e-9);
-                }
                 // V_b is symmetric positive definite (data, prior, damping): Cholesky,
                 // and V_b⁻¹ W_bᵀ by solving rather than inverting.
-                let Some(chol) = vb.cholesky() else {
+                let solver = match model_prior {
+                    Some(m) => m.solver(&v[b], mu).map(BlockSolver::LowRank),
+                    None => {
+                        let mut vb = v[b].clone();
+                        for a in 0..vb.nrows() {
+                            vb[(a, a)] += mu * v[b][(a, a)].max(1e-9);
+                        }
+                        vb.cholesky().map(BlockSolver::Dense)
+                    }
+                };
+                let Some(solver) = solver else {
                     ok = false;
                     break;
                 };
-                let viwt = chol.solve(&wb[b].transpose());
+                let viwt = solver.solve(&wb[b].transpose());
                 s -= &wb[b] * &viwt;
                 rhs += viwt.transpose() * &gb[b];
-                v_inv.push(chol);
+                v_inv.push(solver);
             }
             let step_c = ok
                 .then(|| s.clone().cholesky().map(|ch| ch.solve(&rhs)))
@@ -1359,7 +1904,7 @@ fn bundle_adjust(
             }
             let mut cand_points = points.to_vec();
             for (b, members) in blocks.iter().enumerate() {
-                let step_b = v_inv[b].solve(&(-&gb[b] - wb[b].transpose() * &step_c));
+                let step_b = v_inv[b].solve_vector(&(-&gb[b] - wb[b].transpose() * &step_c));
                 for (slot, &i) in members.iter().enumerate() {
                     cand_points[i] +=
                         Vector3::new(step_b[3 * slot], step_b[3 * slot + 1], step_b[3 * slot + 2]);
@@ -1373,7 +1918,7 @@ fn bundle_adjust(
                 }
                 points.copy_from_slice(&cand_points);
                 mu = (mu * 0.3).max(1e-12);
-                accepted = gain > 1e-12;
+                accepted = gain > min_gain;
                 break;
             }
             mu *= 10.0;

@@ -268,9 +268,12 @@ fn one_pixel_noise_recovers_cameras_and_landmarks() {
             assert_eq!(rec.views.len(), 5);
             assert!(e.rotation_deg < 1.0, "{}", e.rotation_deg);
             // The target is 1% of the distance; 5 of these 6 cases meet it, the
-            // worst (ibug68, identity 5: a profile with 28 landmarks) is at 1.45%. Face
-            // landmarks have little depth, so the camera's orbit about the head is the
-            // least determined part of the solve.
+            // worst (ibug68, identity 5) is at 1.20% (1.46% before the jaw contour
+            // constrained the non-frontal views). The error is the orbit of the left
+            // profile about the head (lateral, not along the ray; neither the focal
+            // prior nor the shape prior moves it): face landmarks have little depth in
+            // a profile, and ibug68 has no ear landmark to lever the orbit, so the jaw
+            // line is its widest lever and slides along itself outside the front view.
             assert!(e.centre_rel < 0.015, "{}", e.centre_rel);
             assert!(e.landmarks_mm < 1.5, "{}", e.landmarks_mm);
             // The 2D residual of σ = 1 px per axis has RMS √2 px less the fitted degrees
@@ -399,20 +402,59 @@ fn a_grossly_wrong_landmark_is_named_and_ignored() {
     assert!(e.rotation_deg < 1.0 && e.landmarks_mm < 1.5);
 }
 
+/// ibug68's jaw contour (0–16) is a fixed surface point only in the front view: in the
+/// others it constrains the solve only across the jaw line (or the occluding contour)
+/// it slides along, and a jaw landmark far from both is dropped with a warning.
 #[test]
-fn jaw_contour_is_dropped_outside_the_front_view() {
+fn jaw_contour_slides_outside_the_front_view() {
     let s = scene("ibug68", 0, 1.0, 51);
     let obs = observe(&s, "ibug68", 1.0, 52);
     let rec = solve(template(), "ibug68", &obs, &SolveConfig::default()).unwrap();
     let front = rec.views.iter().find(|v| v.view == View::Front).unwrap();
     assert!(front.residuals.iter().any(|&(i, _)| i <= 16));
+    assert!(front.contour.is_empty());
     for v in rec.views.iter().filter(|v| v.view != View::Front) {
         assert!(v.residuals.iter().all(|&(i, _)| i > 16), "{:?}", v.view);
+        assert!(!v.contour.is_empty(), "{:?}", v.view);
+        assert!(
+            v.contour.iter().all(|&(i, d)| i <= 16 && d.abs() < 4.0),
+            "{:?}: {:?}",
+            v.view,
+            v.contour
+        );
     }
     assert!(
-        rec.warnings
+        !rec.warnings
             .iter()
-            .any(|w| matches!(w, SolveWarning::SilhouetteDropped { .. }))
+            .any(|w| matches!(w, SolveWarning::SilhouetteDropped { .. })),
+        "{:?}",
+        rec.warnings
+    );
+
+    // A jaw landmark 40 px off in both axes lies on no contour the template explains.
+    let mut off = obs.clone();
+    let profile = off
+        .iter_mut()
+        .find(|o| o.view == View::LeftProfile)
+        .unwrap();
+    let (_, p) = profile
+        .landmarks
+        .iter_mut()
+        .find(|(n, _)| n.parse::<usize>().is_ok_and(|i| i <= 16))
+        .unwrap();
+    p.x += 40.0;
+    p.y += 40.0;
+    let rec = solve(template(), "ibug68", &off, &SolveConfig::default()).unwrap();
+    assert!(
+        rec.warnings.iter().any(|w| matches!(
+            w,
+            SolveWarning::SilhouetteDropped {
+                view: View::LeftProfile,
+                count: 1
+            }
+        )),
+        "{:?}",
+        rec.warnings
     );
 }
 
