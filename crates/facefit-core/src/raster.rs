@@ -4,7 +4,8 @@
 //! weights.
 //!
 //! Tests use it to make ground truth (render a known head from known cameras, decide which
-//! landmarks are visible); texture fusion uses it for per-view visibility.
+//! landmarks are visible); texture fusion uses it for per-view visibility (depth only,
+//! [`rasterize_depth`]) and to rasterise its UV atlas ([`rasterize_rows`]).
 //!
 //! How it draws:
 //! - Every position is transformed to camera space once, and projected once if it lies in
@@ -24,10 +25,13 @@
 //!   also on shared edges and at shared vertices — no cracks, no double coverage.
 //! - Barycentrics and depth are interpolated perspective-correctly (linearly in `1/z`).
 //! - The depth test is strictly-less on the stored `f32` depth and triangles are drawn in
-//!   index order, so on a tie the lower triangle index wins. The result depends only on
-//!   the input, never on timing.
+//!   index order, so on a tie the lower triangle index wins. The image is drawn in bands
+//!   of rows in parallel, each band taking the triangles that reach it in index order, so
+//!   every pixel sees the same sequence of triangles as in one sequential pass: the result
+//!   depends only on the input, never on timing or the number of threads.
 
 use nalgebra::{Matrix3, Point2, Point3, Vector3};
+use rayon::prelude::*;
 
 /// Near-plane distance in metres: points with camera depth `z_c <= NEAR` are not seen.
 pub const NEAR: f64 = 1e-3;
@@ -246,9 +250,8 @@ impl Raster {
 ///
 /// Parts of triangles behind the near plane ([`NEAR`]) are clipped away; the rest is
 /// drawn. Cost: one transform per position, then per triangle its bounding box in pixels
-/// (clamped to the image), plus setting up the 20 bytes per pixel of the buffers. The
-/// 48,836-triangle default head at 1600×1200 takes some 15–30 ms in a release build, up
-/// to half of it for the buffers' fresh memory on a first render.
+/// (clamped to the image and to its band of rows; bands run in parallel), plus setting
+/// up the 20 bytes per pixel of the buffers.
 ///
 /// With `cull_backfaces`, triangles whose corners run clockwise as seen from the camera
 /// (their counter-clockwise normal points away from it) are skipped; triangles seen
@@ -261,6 +264,298 @@ pub fn rasterize(
     view: &View,
     cull_backfaces: bool,
 ) -> Result<Raster, RasterError> {
+    check_input(positions, triangles, view)?;
+    let scene = Scene::new(positions, triangles, view, cull_backfaces);
+    let rect = Rect {
+        x0: 0,
+        y0: 0,
+        w: view.width as usize,
+        h: view.height as usize,
+    };
+    let mut raster = Raster::empty(view.width, view.height);
+    scene.draw_banded(
+        rect,
+        &mut raster.depth,
+        &mut raster.triangle,
+        &mut raster.barycentric,
+    );
+    Ok(raster)
+}
+
+/// A depth-only z-buffer over the part of the image the mesh covers (see
+/// [`rasterize_depth`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthRaster {
+    /// The whole image's size.
+    pub width: u32,
+    pub height: u32,
+    /// The stored rectangle: columns `x0..x0 + w`, rows `y0..y0 + h` of the image. Every
+    /// pixel outside it is empty.
+    pub x0: u32,
+    pub y0: u32,
+    pub w: u32,
+    pub h: u32,
+    /// Camera-space depth per pixel of the rectangle (row-major), `f32::INFINITY` where
+    /// empty: the same values as [`Raster::depth`].
+    pub depth: Vec<f32>,
+}
+
+impl DepthRaster {
+    /// Depth of image pixel `(x, y)` (infinite outside the stored rectangle).
+    pub fn depth_at(&self, x: u32, y: u32) -> f32 {
+        if x < self.x0 || y < self.y0 || x >= self.x0 + self.w || y >= self.y0 + self.h {
+            return f32::INFINITY;
+        }
+        let i = (y - self.y0) as usize * self.w as usize + (x - self.x0) as usize;
+        self.depth[i]
+    }
+
+    /// Per pixel of the stored rectangle, the largest depth at which a point falling in
+    /// that pixel is visible by the rule of [`Raster::is_visible`] with `tolerance`
+    /// (infinite where the 3×3 block holds an empty pixel), for [`VisibilityMap`].
+    pub fn visibility(&self, tolerance: f64) -> VisibilityMap {
+        let (w, h) = (self.w as usize, self.h as usize);
+        let tolerance = if tolerance > 0.0 { tolerance } else { 0.0 };
+        // The rectangle is the covered pixels grown by one (or reaches the image edge),
+        // so clipping the 3×3 block to it is clipping it to the image: pixels outside
+        // it are empty, and so is every rectangle pixel next to them that is not at the
+        // image edge. An empty pixel has infinite depth, so the block's maximum is
+        // infinite exactly when it holds one.
+        // Horizontal 3-tap minimum and maximum, then vertical.
+        let mut lo = vec![0.0f32; w * h];
+        let mut hi = vec![0.0f32; w * h];
+        lo.par_chunks_mut(w.max(1))
+            .zip(hi.par_chunks_mut(w.max(1)))
+            .enumerate()
+            .for_each(|(y, (lo, hi))| {
+                let d = &self.depth[y * w..(y + 1) * w];
+                for x in 0..w {
+                    let (a, b) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                    let (l, m, r) = (d[a], d[x], d[b]);
+                    lo[x] = l.min(m).min(r);
+                    hi[x] = l.max(m).max(r);
+                }
+            });
+        let mut limit = vec![f32::INFINITY; w * h];
+        limit
+            .par_chunks_mut(w.max(1))
+            .enumerate()
+            .for_each(|(y, out)| {
+                let (a, b) = (y.saturating_sub(1), (y + 1).min(h - 1));
+                let (la, lm, lb) = (&lo[a * w..][..w], &lo[y * w..][..w], &lo[b * w..][..w]);
+                let (ha, hm, hb) = (&hi[a * w..][..w], &hi[y * w..][..w], &hi[b * w..][..w]);
+                for x in 0..w {
+                    let d_max = ha[x].max(hm[x]).max(hb[x]);
+                    if d_max == f32::INFINITY {
+                        continue;
+                    }
+                    let d_min = la[x].min(lm[x]).min(lb[x]);
+                    let (d_min, d_max) = (f64::from(d_min), f64::from(d_max));
+                    let bias = Raster::SLOPE_BIAS_PX * (d_max - d_min) / 2.0;
+                    out[x] = (d_max + tolerance + bias) as f32;
+                }
+            });
+        VisibilityMap {
+            width: self.width,
+            height: self.height,
+            x0: self.x0,
+            y0: self.y0,
+            w: self.w,
+            h: self.h,
+            limit,
+        }
+    }
+}
+
+/// The visibility rule of [`Raster::is_visible`] precomputed per pixel: a point at pixel
+/// `(x, y)` with camera depth `z` is visible when it lies in the image, in front of the
+/// near plane and `z` is at most the pixel's limit ([`DepthRaster::visibility`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct VisibilityMap {
+    pub width: u32,
+    pub height: u32,
+    pub x0: u32,
+    pub y0: u32,
+    pub w: u32,
+    pub h: u32,
+    /// Largest visible depth per pixel of the rectangle (infinite: always visible).
+    pub limit: Vec<f32>,
+}
+
+impl VisibilityMap {
+    /// Whether a point at pixel coordinates `(x, y)` and camera depth `z` is visible.
+    pub fn is_visible(&self, x: f32, y: f32, z: f32) -> bool {
+        if z.is_nan() || z <= NEAR as f32 {
+            return false;
+        }
+        let inside = x >= 0.0 && y >= 0.0 && x < self.width as f32 && y < self.height as f32;
+        if !inside {
+            return false;
+        }
+        // In range and non-negative, so the casts floor.
+        let (px, py) = (
+            (x as u32).min(self.width - 1),
+            (y as u32).min(self.height - 1),
+        );
+        if px < self.x0 || py < self.y0 || px >= self.x0 + self.w || py >= self.y0 + self.h {
+            return true;
+        }
+        let i = (py - self.y0) as usize * self.w as usize + (px - self.x0) as usize;
+        z <= self.limit[i]
+    }
+}
+
+/// Renders the depth of `triangles` seen through `view` like [`rasterize`] (the same
+/// coverage and depths), but keeps only the depth, and only over the bounding rectangle
+/// of the covered pixels grown by one pixel (clamped to the image): 4 bytes per pixel of
+/// the head's extent in the image instead of 20 per image pixel.
+pub fn rasterize_depth(
+    positions: &[Point3<f64>],
+    triangles: &[[u32; 3]],
+    view: &View,
+    cull_backfaces: bool,
+) -> Result<DepthRaster, RasterError> {
+    check_input(positions, triangles, view)?;
+    let scene = Scene::new(positions, triangles, view, cull_backfaces);
+    let (iw, ih) = (view.width as usize, view.height as usize);
+    // The union of the triangles' pixel ranges.
+    let (mut xl, mut xh, mut yl, mut yh) = (usize::MAX, 0usize, usize::MAX, 0usize);
+    for t in 0..triangles.len() {
+        if let Some((xs, ys)) = scene.pixel_extent(t) {
+            xl = xl.min(xs.0);
+            xh = xh.max(xs.1);
+            yl = yl.min(ys.0);
+            yh = yh.max(ys.1);
+        }
+    }
+    let rect = if xl > xh || yl > yh {
+        Rect {
+            x0: 0,
+            y0: 0,
+            w: 0,
+            h: 0,
+        }
+    } else {
+        let (x0, y0) = (xl.saturating_sub(1), yl.saturating_sub(1));
+        let (x1, y1) = ((xh + 1).min(iw - 1), (yh + 1).min(ih - 1));
+        Rect {
+            x0,
+            y0,
+            w: x1 + 1 - x0,
+            h: y1 + 1 - y0,
+        }
+    };
+    let mut depth = vec![f32::INFINITY; rect.w * rect.h];
+    if rect.w > 0 {
+        scene.draw_banded(rect, &mut depth, &mut [], &mut []);
+    }
+    Ok(DepthRaster {
+        width: view.width,
+        height: view.height,
+        x0: rect.x0 as u32,
+        y0: rect.y0 as u32,
+        w: rect.w as u32,
+        h: rect.h as u32,
+        depth,
+    })
+}
+
+/// Renders the coverage of `triangles` seen through `view` (as [`rasterize`] does: the
+/// same triangle and barycentrics per pixel) and returns `row(y, pixels)` for every image
+/// row `y`, in row order, where `pixels` yields the covered pixels of that row as
+/// `(x, triangle, barycentric)` in increasing `x`. Bands of rows are drawn in parallel;
+/// only one band's buffers per thread exist at a time.
+pub fn rasterize_rows<T, F>(
+    positions: &[Point3<f64>],
+    triangles: &[[u32; 3]],
+    view: &View,
+    cull_backfaces: bool,
+    row: F,
+) -> Result<Vec<T>, RasterError>
+where
+    T: Send,
+    F: Fn(usize, &mut dyn Iterator<Item = (usize, u32, [f32; 3])>) -> T + Sync,
+{
+    check_input(positions, triangles, view)?;
+    let scene = Scene::new(positions, triangles, view, cull_backfaces);
+    let (iw, ih) = (view.width as usize, view.height as usize);
+    let bins = scene.bins(0, ih);
+    let bands: Vec<Vec<T>> = bins
+        .par_iter()
+        .enumerate()
+        .map_init(
+            || (Vec::new(), Vec::new(), Vec::new()),
+            |(depth, tri, bary), (b, bin)| {
+                let y0 = b * BAND_ROWS;
+                let h = BAND_ROWS.min(ih - y0);
+                depth.clear();
+                depth.resize(iw * h, f32::INFINITY);
+                tri.clear();
+                tri.resize(iw * h, Raster::EMPTY);
+                bary.clear();
+                bary.resize(iw * h, [0.0f32; 3]);
+                let mut target = Target {
+                    rect: Rect {
+                        x0: 0,
+                        y0,
+                        w: iw,
+                        h,
+                    },
+                    depth,
+                    triangle: tri,
+                    barycentric: bary,
+                };
+                for &t in bin {
+                    scene.draw_triangle(&mut target, t as usize);
+                }
+                (0..h)
+                    .map(|y| {
+                        let tr = &tri[y * iw..(y + 1) * iw];
+                        let ba = &bary[y * iw..(y + 1) * iw];
+                        let mut it = tr
+                            .iter()
+                            .zip(ba)
+                            .enumerate()
+                            .filter(|(_, (t, _))| **t != Raster::EMPTY)
+                            .map(|(x, (&t, &b))| (x, t, b));
+                        row(y0 + y, &mut it)
+                    })
+                    .collect()
+            },
+        )
+        .collect();
+    Ok(bands.into_iter().flatten().collect())
+}
+
+/// One band of [`Scene::draw_banded`]: its index and its rows of the three buffers.
+type BandJob<'a> = (usize, &'a mut [f32], &'a mut [u32], &'a mut [[f32; 3]]);
+
+/// Rows per band of the parallel rasterisation.
+const BAND_ROWS: usize = 16;
+
+/// A rectangle of image pixels: columns `x0..x0 + w`, rows `y0..y0 + h`.
+#[derive(Debug, Clone, Copy)]
+struct Rect {
+    x0: usize,
+    y0: usize,
+    w: usize,
+    h: usize,
+}
+
+/// Buffers over a rectangle of the image being drawn into; `triangle` and `barycentric`
+/// are either as long as `depth` or empty (depth only).
+struct Target<'a> {
+    rect: Rect,
+    depth: &'a mut [f32],
+    triangle: &'a mut [u32],
+    barycentric: &'a mut [[f32; 3]],
+}
+
+fn check_input(
+    positions: &[Point3<f64>],
+    triangles: &[[u32; 3]],
+    view: &View,
+) -> Result<(), RasterError> {
     view.check()?;
     if let Some(index) = positions
         .iter()
@@ -284,55 +579,174 @@ pub fn rasterize(
             });
         }
     }
+    Ok(())
+}
 
-    let camera: Vec<Vector3<f64>> = positions.iter().map(|p| view.to_camera(p)).collect();
-    // Screen position and 1/z of every position in front of the near plane (unused, and
-    // NaN, for the others).
-    let screen: Vec<[f64; 3]> = camera
-        .iter()
-        .map(|c| {
-            if c.z > NEAR {
-                let [x, y] = view.pixel(c);
-                [x, y, 1.0 / c.z]
-            } else {
-                [f64::NAN; 3]
+/// The mesh transformed into a view, ready to draw.
+struct Scene<'a> {
+    triangles: &'a [[u32; 3]],
+    view: &'a View,
+    cull_backfaces: bool,
+    camera: Vec<Vector3<f64>>,
+    /// Screen position and 1/z of every position in front of the near plane (unused,
+    /// and NaN, for the others).
+    screen: Vec<[f64; 3]>,
+}
+
+impl<'a> Scene<'a> {
+    fn new(
+        positions: &[Point3<f64>],
+        triangles: &'a [[u32; 3]],
+        view: &'a View,
+        cull_backfaces: bool,
+    ) -> Scene<'a> {
+        let camera: Vec<Vector3<f64>> = positions.iter().map(|p| view.to_camera(p)).collect();
+        let screen: Vec<[f64; 3]> = camera
+            .iter()
+            .map(|c| {
+                if c.z > NEAR {
+                    let [x, y] = view.pixel(c);
+                    [x, y, 1.0 / c.z]
+                } else {
+                    [f64::NAN; 3]
+                }
+            })
+            .collect();
+        Scene {
+            triangles,
+            view,
+            cull_backfaces,
+            camera,
+            screen,
+        }
+    }
+
+    /// The pixel columns and rows triangle `t` may cover (inclusive ranges), `None` if
+    /// it covers nothing; the whole image for triangles crossing the near plane.
+    fn pixel_extent(&self, t: usize) -> Option<((usize, usize), (usize, usize))> {
+        let tri = self.triangles[t];
+        let z = tri.map(|v| self.camera[v as usize].z);
+        if z.iter().all(|&z| z.is_nan() || z <= NEAR) {
+            return None;
+        }
+        let (w, h) = (self.view.width, self.view.height);
+        if z.iter().any(|&z| z.is_nan() || z <= NEAR) {
+            return Some(((0, w as usize - 1), (0, h as usize - 1)));
+        }
+        let s = tri.map(|v| self.screen[v as usize]);
+        let xs = pixel_range([s[0][0], s[1][0], s[2][0]], 0, w as usize - 1);
+        let ys = pixel_range([s[0][1], s[1][1], s[2][1]], 0, h as usize - 1);
+        (xs.0 <= xs.1 && ys.0 <= ys.1).then_some((xs, ys))
+    }
+
+    /// Per band of [`BAND_ROWS`] rows from `y0` (of `h` rows), the triangles that may
+    /// cover it, in index order.
+    fn bins(&self, y0: usize, h: usize) -> Vec<Vec<u32>> {
+        let bands = h.div_ceil(BAND_ROWS);
+        let mut bins = vec![Vec::new(); bands];
+        for t in 0..self.triangles.len() {
+            if let Some((_, (lo, hi))) = self.pixel_extent(t) {
+                if hi < y0 || lo >= y0 + h {
+                    continue;
+                }
+                let first = (lo.max(y0) - y0) / BAND_ROWS;
+                let last = (hi.min(y0 + h - 1) - y0) / BAND_ROWS;
+                for bin in &mut bins[first..=last] {
+                    bin.push(t as u32);
+                }
             }
-        })
-        .collect();
+        }
+        bins
+    }
 
-    let mut raster = Raster::empty(view.width, view.height);
-    for (t, tri) in triangles.iter().enumerate() {
-        let index = t as u32; // < u32::MAX, checked above
-        let [a, b, c] = [0, 1, 2].map(|k| camera[tri[k] as usize]);
+    /// Draws every triangle into the rectangle `rect` of the image, bands of rows in
+    /// parallel (each band takes its triangles in index order, so the result is that of
+    /// one sequential pass).
+    fn draw_banded(
+        &self,
+        rect: Rect,
+        depth: &mut [f32],
+        triangle: &mut [u32],
+        barycentric: &mut [[f32; 3]],
+    ) {
+        let bins = self.bins(rect.y0, rect.h);
+        let stride = rect.w * BAND_ROWS;
+        let full = !triangle.is_empty();
+        let mut tri_chunks: Vec<&mut [u32]> = if full {
+            triangle.chunks_mut(stride).collect()
+        } else {
+            Vec::new()
+        };
+        let mut bary_chunks: Vec<&mut [[f32; 3]]> = if full {
+            barycentric.chunks_mut(stride).collect()
+        } else {
+            Vec::new()
+        };
+        let mut jobs: Vec<BandJob<'_>> = Vec::new();
+        for (b, d) in depth.chunks_mut(stride).enumerate() {
+            let (t, ba): (&mut [u32], &mut [[f32; 3]]) = if full {
+                (
+                    std::mem::take(&mut tri_chunks[b]),
+                    std::mem::take(&mut bary_chunks[b]),
+                )
+            } else {
+                (&mut [], &mut [])
+            };
+            jobs.push((b, d, t, ba));
+        }
+        jobs.into_par_iter()
+            .for_each(|(b, depth, triangle, barycentric)| {
+                let rows = depth.len() / rect.w;
+                let mut target = Target {
+                    rect: Rect {
+                        x0: rect.x0,
+                        y0: rect.y0 + b * BAND_ROWS,
+                        w: rect.w,
+                        h: rows,
+                    },
+                    depth,
+                    triangle,
+                    barycentric,
+                };
+                for &t in &bins[b] {
+                    self.draw_triangle(&mut target, t as usize);
+                }
+            });
+    }
+
+    /// Draws triangle `t` into `target` (clipped against the near plane).
+    fn draw_triangle(&self, target: &mut Target<'_>, t: usize) {
+        let tri = self.triangles[t];
+        let index = t as u32; // < u32::MAX, checked by the caller
+        let [a, b, c] = [0, 1, 2].map(|k| self.camera[tri[k] as usize]);
         // The sign of det[a b c] = a · ((b − a) × (c − a)) is the orientation of the
         // projected triangle (negative: counter-clockwise on screen, i.e. front-facing).
         let facing = a.dot(&(b - a).cross(&(c - a)));
-        if facing == 0.0 || (cull_backfaces && facing > 0.0) {
-            continue;
+        if facing == 0.0 || (self.cull_backfaces && facing > 0.0) {
+            return;
         }
         let front = [a.z > NEAR, b.z > NEAR, c.z > NEAR];
         if front == [true; 3] {
             let corner = |k: usize| {
-                let [x, y, inv_z] = screen[tri[k] as usize];
+                let [x, y, inv_z] = self.screen[tri[k] as usize];
                 Corner {
                     xy: [x, y],
                     inv_z,
                     weights: UNIT[k],
                 }
             };
-            raster.draw(index, [corner(0), corner(1), corner(2)]);
+            target.draw(index, [corner(0), corner(1), corner(2)]);
         } else if front != [false; 3] {
-            let (polygon, n) = clip_near(view, [a, b, c], front, |k| {
-                let [x, y, _] = screen[tri[k] as usize];
+            let (polygon, n) = clip_near(self.view, [a, b, c], front, |k| {
+                let [x, y, _] = self.screen[tri[k] as usize];
                 [x, y]
             });
-            raster.draw(index, [polygon[0], polygon[1], polygon[2]]);
+            target.draw(index, [polygon[0], polygon[1], polygon[2]]);
             if n == 4 {
-                raster.draw(index, [polygon[0], polygon[2], polygon[3]]);
+                target.draw(index, [polygon[0], polygon[2], polygon[3]]);
             }
         }
     }
-    Ok(raster)
 }
 
 const UNIT: [[f64; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
@@ -535,7 +949,7 @@ mod exact {
     }
 }
 
-impl Raster {
+impl Target<'_> {
     /// Rasterises one triangle that lies entirely in front of the near plane into the
     /// buffers, with triangle index `index`.
     fn draw(&mut self, index: u32, mut v: [Corner; 3]) {
@@ -549,8 +963,9 @@ impl Raster {
         // Pixels whose centres lie in the bounding box, clamped to the image.
         let xs = [v[0].xy[0], v[1].xy[0], v[2].xy[0]];
         let ys = [v[0].xy[1], v[1].xy[1], v[2].xy[1]];
-        let (x0, x1) = pixel_range(xs, self.width);
-        let (y0, y1) = pixel_range(ys, self.height);
+        let r = self.rect;
+        let (x0, x1) = pixel_range(xs, r.x0, r.x0 + r.w - 1);
+        let (y0, y1) = pixel_range(ys, r.y0, r.y0 + r.h - 1);
         if x0 > x1 || y0 > y1 {
             return;
         }
@@ -563,20 +978,19 @@ impl Raster {
             Edge::new(v[0].xy, v[1].xy, extent),
         ];
 
-        let width = self.width as usize;
+        let width = r.w;
+        let full = !self.triangle.is_empty();
         let inv_z = [v[0].inv_z, v[1].inv_z, v[2].inv_z];
         let [w0, w1, w2] = [v[0].weights, v[1].weights, v[2].weights];
         for y in y0..=y1 {
             let py = centre(y);
             let rows = [edges[0].row(py), edges[1].row(py), edges[2].row(py)];
-            let span = y * width + x0..=y * width + x1;
-            let pixels = self.depth[span.clone()]
-                .iter_mut()
-                .zip(&mut self.triangle[span.clone()])
-                .zip(&mut self.barycentric[span]);
+            let row = (y - r.y0) * width;
+            let span = row + x0 - r.x0..=row + x1 - r.x0;
+            let start = *span.start();
             let mut px = centre(x0) - 1.0;
             let mut entered = false;
-            for ((depth, triangle), barycentric) in pixels {
+            for (o, depth) in self.depth[span].iter_mut().enumerate() {
                 px += 1.0; // exact: small integers + 0.5
                 let e = [
                     edges[0].at(rows[0], px),
@@ -604,27 +1018,29 @@ impl Raster {
                 if z.is_nan() || z >= *depth {
                     continue;
                 }
-                let m = [p[0] * inv_q, p[1] * inv_q, p[2] * inv_q];
-                let weight = |k: usize| (m[0] * w0[k] + m[1] * w1[k] + m[2] * w2[k]) as f32;
                 *depth = z;
-                *triangle = index;
-                *barycentric = [weight(0), weight(1), weight(2)];
+                if full {
+                    let m = [p[0] * inv_q, p[1] * inv_q, p[2] * inv_q];
+                    let weight = |k: usize| (m[0] * w0[k] + m[1] * w1[k] + m[2] * w2[k]) as f32;
+                    self.triangle[start + o] = index;
+                    self.barycentric[start + o] = [weight(0), weight(1), weight(2)];
+                }
             }
         }
     }
 }
 
-/// The pixels `lo..=hi` (of `0..size`) whose centres lie between the smallest and the
-/// largest of `c`; empty (`lo > hi`) if none does.
-fn pixel_range(c: [f64; 3], size: u32) -> (usize, usize) {
+/// The pixels `lo..=hi` (of `min..=max`) whose centres lie between the smallest and
+/// the largest of `c`; empty (`lo > hi`) if none does.
+fn pixel_range(c: [f64; 3], min: usize, max: usize) -> (usize, usize) {
     let lo = c[0].min(c[1]).min(c[2]) - 0.5;
     let hi = c[0].max(c[1]).max(c[2]) - 0.5;
-    let last = f64::from(size - 1);
-    if !(lo <= last && hi >= 0.0) {
+    let (first, last) = (min as f64, max as f64);
+    if !(lo <= last && hi >= first) {
         return (1, 0); // also for NaN
     }
-    // Both clamped into [0, size − 1], where the casts truncate = floor.
-    let lo = lo.max(0.0);
+    // Both clamped into [min, max], where the casts truncate = floor.
+    let lo = lo.max(first);
     let floor = lo as usize;
     let first = floor + usize::from((floor as f64) < lo); // ceil
     (first, hi.min(last) as usize)
@@ -654,4 +1070,106 @@ pub fn sample_bilinear(texture: &[[f32; 3]], width: u32, height: u32, uv: [f32; 
         let bottom = f64::from(t01[k]) * (1.0 - fx) + f64::from(t11[k]) * fx;
         (top * (1.0 - fy) + bottom * fy) as f32
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A deterministic jumble of overlapping triangles in front of a 97×61 camera, one of
+    /// them crossing the near plane.
+    fn scene() -> (Vec<Point3<f64>>, Vec<[u32; 3]>, View) {
+        let mut positions = Vec::new();
+        let mut triangles = Vec::new();
+        for t in 0..40u32 {
+            let a = f64::from(t);
+            for k in 0..3 {
+                let b = a * 3.7 + f64::from(k) * 2.1;
+                positions.push(Point3::new(
+                    0.3 * b.sin(),
+                    0.2 * (1.3 * b).cos(),
+                    1.0 + 0.4 * (0.7 * b).sin(),
+                ));
+            }
+            triangles.push([3 * t, 3 * t + 1, 3 * t + 2]);
+        }
+        positions.push(Point3::new(0.0, 0.0, -0.5));
+        let n = positions.len() as u32 - 1;
+        triangles.push([0, 1, n]);
+        let view = View {
+            rotation: Matrix3::identity(),
+            translation: Vector3::zeros(),
+            focal_px: 80.0,
+            principal: [48.0, 30.0],
+            width: 97,
+            height: 61,
+        };
+        (positions, triangles, view)
+    }
+
+    #[test]
+    fn depth_only_and_row_rasters_match_the_full_raster() {
+        let (positions, triangles, view) = scene();
+        let full = rasterize(&positions, &triangles, &view, false).unwrap();
+        assert!(full.covered() > 500);
+        let depth = rasterize_depth(&positions, &triangles, &view, false).unwrap();
+        let rows = rasterize_rows(&positions, &triangles, &view, false, |_, px| {
+            px.collect::<Vec<_>>()
+        })
+        .unwrap();
+        for y in 0..view.height {
+            for x in 0..view.width {
+                let i = (y * view.width + x) as usize;
+                assert_eq!(depth.depth_at(x, y).to_bits(), full.depth[i].to_bits());
+            }
+            let covered: Vec<(usize, u32, [f32; 3])> = (0..view.width as usize)
+                .map(|x| y as usize * view.width as usize + x)
+                .filter(|&i| full.triangle[i] != Raster::EMPTY)
+                .map(|i| {
+                    (
+                        i % view.width as usize,
+                        full.triangle[i],
+                        full.barycentric[i],
+                    )
+                })
+                .collect();
+            assert_eq!(rows[y as usize], covered);
+        }
+    }
+
+    #[test]
+    fn visibility_map_agrees_with_is_visible() {
+        let (positions, triangles, view) = scene();
+        let full = rasterize(&positions, &triangles, &view, false).unwrap();
+        let map = rasterize_depth(&positions, &triangles, &view, false)
+            .unwrap()
+            .visibility(0.01);
+        let (mut checked, mut visible) = (0, 0);
+        for i in 0..4000 {
+            let a = f64::from(i);
+            let p = Point3::new(
+                0.45 * (a * 0.37).sin(),
+                0.3 * (a * 0.53).cos(),
+                1.0 + 0.5 * (a * 0.11).sin(),
+            );
+            let expected = full.is_visible(&view, &p, 0.01);
+            let Some((px, z)) = view.project(&p) else {
+                assert!(!expected);
+                continue;
+            };
+            let got = map.is_visible(px.x as f32, px.y as f32, z as f32);
+            // f32 rounding of the pixel may move a point across a pixel edge.
+            if got != expected {
+                let near_edge = (px.x.fract() < 1e-4 || px.x.fract() > 1.0 - 1e-4)
+                    || (px.y.fract() < 1e-4 || px.y.fract() > 1.0 - 1e-4);
+                assert!(near_edge, "point {p:?}: map {got}, raster {expected}");
+            }
+            checked += 1;
+            visible += usize::from(expected);
+        }
+        assert!(
+            checked > 3000 && visible > 500 && visible < checked,
+            "{visible}/{checked}"
+        );
+    }
 }

@@ -9,7 +9,7 @@ use std::collections::HashMap;
 use nalgebra::{Matrix3, Point3, Vector3};
 
 use crate::mesh::Mesh;
-use crate::raster::{self, Raster, RasterError, View};
+use crate::raster::{self, RasterError, View};
 
 /// The UV layout a fused texture belongs to: a vertex set of its own (position index and
 /// UV per vertex) and one triangle per textured mesh triangle.
@@ -155,33 +155,56 @@ fn seam_shift(u: [f32; 3]) -> [bool; 3] {
         .unwrap_or(none)
 }
 
-/// Every texel's place on the atlas: the atlas triangle it lies in ([`Raster::EMPTY`]
-/// in the gutter) and its barycentric weights for corners 0 and 1 (corner 2 gets the
-/// rest).
+/// The texels inside the UV islands, row by row: texel `j` (its island index) lies at
+/// column `col[j]` of the row `y` with `row_start[y] <= j < row_start[y + 1]`, inside
+/// raster triangle `triangle[j]` (see [`TexelMap::raster`]).
 pub(super) struct TexelMap {
+    /// Texture width and height, texels.
+    pub size: usize,
+    /// `size + 1` offsets into the island texels, per row.
+    pub row_start: Vec<u32>,
+    pub col: Vec<u16>,
+    /// The triangle of [`TexelMap::raster`] drawn at each island texel.
     pub triangle: Vec<u32>,
-    pub barycentric: Vec<[f32; 2]>,
-    /// Texels inside some atlas triangle.
-    pub island_texels: usize,
-    /// Sum of the atlas triangles' UV areas, in texels (exceeds `island_texels` where
+    /// The triangles drawn: per raster triangle its atlas triangle and its corners in
+    /// texel coordinates (the atlas triangles, plus, with `wrap_u`, copies shifted by one
+    /// texture width for triangles reaching past u = 1).
+    pub raster: Vec<(u32, [[f64; 2]; 3])>,
+    /// Sum of the atlas triangles' UV areas, in texels (exceeds the island texels where
     /// triangles overlap).
     pub uv_area_texels: f64,
 }
 
 impl TexelMap {
-    pub fn is_island(&self, i: usize) -> bool {
-        self.triangle[i] != Raster::EMPTY
+    /// Number of island texels.
+    pub fn len(&self) -> usize {
+        self.col.len()
+    }
+
+    /// The island texels of row `y`.
+    pub fn row(&self, y: usize) -> std::ops::Range<usize> {
+        self.row_start[y] as usize..self.row_start[y + 1] as usize
+    }
+
+    /// Texture index (`y · size + x`) of island texel `j` in row `y`.
+    pub fn index(&self, y: usize, j: usize) -> usize {
+        y * self.size + usize::from(self.col[j])
+    }
+
+    /// The atlas triangle of island texel `j`.
+    pub fn atlas_triangle(&self, j: usize) -> u32 {
+        self.raster[self.triangle[j] as usize].0
     }
 }
 
 /// Rasterises the atlas over a `size × size` texture: texel `(x, y)` samples UV
 /// `((x + 0.5)/size, (y + 0.5)/size)`. The UV plane is drawn as the plane z = 1 seen by
-/// a camera with focal length 1 at the origin, so pixel coordinates are `u·size, v·size`
-/// and the barycentrics are affine in UV. Where triangles overlap, the lower atlas
-/// triangle wins. With `wrap_u`, triangles reaching past u = 1 are drawn a second time
-/// shifted by −1.
+/// a camera with focal length 1 at the origin, so pixel coordinates are `u·size, v·size`.
+/// Where triangles overlap, the lower atlas triangle wins. With `wrap_u`, triangles
+/// reaching past u = 1 are drawn a second time shifted by −1.
 ///
-/// Transient memory: the raster's 20 bytes per texel; the map keeps 12.
+/// Transient memory: one band of the raster per thread; the map keeps 10 bytes per
+/// island texel.
 pub(super) fn rasterize_atlas(atlas: &UvAtlas, size: u32) -> Result<TexelMap, RasterError> {
     let n = f64::from(size);
     let mut points: Vec<Point3<f64>> = atlas
@@ -212,29 +235,33 @@ pub(super) fn rasterize_atlas(atlas: &UvAtlas, size: u32) -> Result<TexelMap, Ra
         width: size,
         height: size,
     };
-    let raster = raster::rasterize(&points, &triangles, &view, false)?;
-    let Raster {
-        triangle,
-        barycentric,
-        ..
-    } = raster;
-    let mut island_texels = 0;
-    let triangle: Vec<u32> = triangle
-        .into_iter()
-        .map(|t| {
-            if t == Raster::EMPTY {
-                t
-            } else {
-                island_texels += 1;
-                owner[t as usize]
-            }
-        })
+    let rows: Vec<Vec<(u16, u32)>> =
+        raster::rasterize_rows(&points, &triangles, &view, false, |_, pixels| {
+            pixels.map(|(x, t, _)| (x as u16, t)).collect() // x < size <= 4096
+        })?;
+    let total: usize = rows.iter().map(Vec::len).sum();
+    let mut row_start = Vec::with_capacity(rows.len() + 1);
+    let mut col = Vec::with_capacity(total);
+    let mut triangle = Vec::with_capacity(total);
+    row_start.push(0u32);
+    for r in rows {
+        for (x, t) in r {
+            col.push(x);
+            triangle.push(t);
+        }
+        row_start.push(col.len() as u32); // at most 4096² texels
+    }
+    let raster = triangles
+        .iter()
+        .zip(&owner)
+        .map(|(tri, &o)| (o, tri.map(|v| [points[v as usize].x, points[v as usize].y])))
         .collect();
-    let barycentric = barycentric.into_iter().map(|b| [b[0], b[1]]).collect();
     Ok(TexelMap {
+        size: size as usize,
+        row_start,
+        col,
         triangle,
-        barycentric,
-        island_texels,
+        raster,
         uv_area_texels: uv_area,
     })
 }

@@ -1,22 +1,27 @@
 //! The fusion itself (the steps of the module documentation), on validated input.
+//!
+//! Per-texel data lives only for the island texels, in the row-major order of
+//! [`TexelMap`]; the surface point and normal of a texel are affine functions of its
+//! texel coordinates within its triangle ([`TexelPlane`]), evaluated in `f32` when needed
+//! instead of being stored.
 
-use nalgebra::{Point2, Point3, Vector3};
+use nalgebra::{Point3, Vector3};
 use rayon::prelude::*;
 
 use crate::camera::Camera;
 use crate::mesh::Mesh;
 use crate::photo::LinearRgb;
-use crate::raster::{self, View};
+use crate::raster::{self, View, VisibilityMap};
 
 use super::atlas::{self, TexelMap, UvAtlas};
 use super::gain;
-use super::grid::{self, Grid};
+use super::grid::{self, Grid, KERNEL};
 use super::{
     DEPTH_TOLERANCE, Fused, HOLE_WEIGHT, NO_CONTRIBUTION_SHARE, PLAUSIBLE_GAIN, Provenance,
     TextureConfig, TextureError, TextureWarning, UNDERSAMPLED_PX, ViewContribution, ViewImage,
 };
 
-/// The deformed textured surface: the point and normal behind every texel.
+/// The deformed textured surface: normals per position and the head's size.
 struct Surface<'a> {
     positions: &'a [Point3<f64>],
     /// Unit normal per position (zero where no textured triangle gives one).
@@ -60,19 +65,68 @@ impl<'a> Surface<'a> {
         }
     }
 
-    /// Point and unit normal (zero if undefined) at barycentrics `b` of atlas triangle `t`.
-    fn at(&self, t: u32, b: [f32; 2]) -> (Point3<f64>, Vector3<f64>) {
+    /// The affine maps from texel coordinates to surface point and normal over one
+    /// raster triangle of the atlas (atlas triangle `t`, corners `q` in texel
+    /// coordinates).
+    fn plane(&self, t: u32, q: [[f64; 2]; 3]) -> TexelPlane {
         let [i, j, k] = self.corners[t as usize].map(|p| p as usize);
-        let (b0, b1) = (f64::from(b[0]), f64::from(b[1]));
-        let b2 = 1.0 - b0 - b1;
-        let p = self.positions[i].coords * b0
-            + self.positions[j].coords * b1
-            + self.positions[k].coords * b2;
-        let n = self.normals[i] * b0 + self.normals[j] * b1 + self.normals[k] * b2;
-        (
-            Point3::from(p),
-            n.try_normalize(0.0).unwrap_or_else(Vector3::zeros),
-        )
+        // Barycentrics b0, b1 of sample point s: s = q2 + b0 (q0 − q2) + b1 (q1 − q2).
+        let (a, b) = (
+            [q[0][0] - q[2][0], q[0][1] - q[2][1]],
+            [q[1][0] - q[2][0], q[1][1] - q[2][1]],
+        );
+        let det = a[0] * b[1] - b[0] * a[1];
+        if !(det != 0.0 && det.is_finite()) {
+            return TexelPlane::default();
+        }
+        // Inverse of [a b]: rows give db0/ds and db1/ds.
+        let inv = [[b[1] / det, -b[0] / det], [-a[1] / det, a[0] / det]];
+        let origin = [q[2][0].floor(), q[2][1].floor()];
+        // The sample point of the origin texel is its centre.
+        let s = [origin[0] + 0.5 - q[2][0], origin[1] + 0.5 - q[2][1]];
+        let b0 = inv[0][0] * s[0] + inv[0][1] * s[1];
+        let b1 = inv[1][0] * s[0] + inv[1][1] * s[1];
+        let affine = |v0: Vector3<f64>, v1: Vector3<f64>, v2: Vector3<f64>| {
+            let (d0, d1) = (v0 - v2, v1 - v2);
+            let at = v2 + d0 * b0 + d1 * b1;
+            let dx = d0 * inv[0][0] + d1 * inv[1][0];
+            let dy = d0 * inv[0][1] + d1 * inv[1][1];
+            [at, dx, dy].map(|v| [v.x as f32, v.y as f32, v.z as f32])
+        };
+        let p = self.positions;
+        TexelPlane {
+            origin: [origin[0] as f32, origin[1] as f32],
+            p: affine(p[i].coords, p[j].coords, p[k].coords),
+            n: affine(self.normals[i], self.normals[j], self.normals[k]),
+        }
+    }
+}
+
+/// Surface point and normal over one raster triangle as affine functions of the texel
+/// coordinates `(x, y)`: value at `origin` plus derivatives along x and y.
+#[derive(Debug, Clone, Copy, Default)]
+struct TexelPlane {
+    origin: [f32; 2],
+    p: [[f32; 3]; 3],
+    n: [[f32; 3]; 3],
+}
+
+impl TexelPlane {
+    /// Point and unit normal (zero if undefined) at texel `(x, y)`.
+    fn at(&self, x: usize, y: usize) -> ([f32; 3], [f32; 3]) {
+        let (dx, dy) = (x as f32 - self.origin[0], y as f32 - self.origin[1]);
+        let eval = |m: &[[f32; 3]; 3]| -> [f32; 3] {
+            std::array::from_fn(|c| m[0][c] + m[1][c] * dx + m[2][c] * dy)
+        };
+        let p = eval(&self.p);
+        let n = eval(&self.n);
+        let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        let n = if len > 0.0 {
+            n.map(|c| c / len)
+        } else {
+            [0.0; 3]
+        };
+        (p, n)
     }
 }
 
@@ -80,57 +134,99 @@ impl<'a> Surface<'a> {
 /// the same order whatever the number of threads.
 const CHUNK_ROWS: usize = 8;
 
+/// The gains are fitted on the texels of a lattice of this many texels per side (every
+/// texel up to this texture size, every `size / GAIN_LATTICE`-th in x and y above).
+const GAIN_LATTICE: usize = 512;
+
+/// Rows of texels per parallel work item of the feather's distance transform.
+const FEATHER_ROWS: usize = 256;
+
+/// `v` in [0, 1] as `v · 65535`, at least 1.
+fn quantise(v: f32) -> u16 {
+    ((v * f32::from(u16::MAX) + 0.5) as u16).max(1) // the cast saturates
+}
+
 /// `c^β`, with the common `β = 2` as a product.
-fn pow_beta(c: f64, beta: f64) -> f64 {
+fn pow_beta(c: f32, beta: f32) -> f32 {
     if beta == 2.0 { c * c } else { c.powf(beta) }
 }
 
-/// One view's camera and photo, as the per-texel tests see them.
+/// One view's camera and photo, as the per-texel tests see them (in `f32`).
 struct ViewGeometry<'a> {
     camera: Camera,
     image: &'a LinearRgb,
-    centre: Point3<f64>,
-    border: f64,
+    rotation: [[f32; 3]; 3],
+    translation: [f32; 3],
+    centre: [f32; 3],
+    focal: f32,
+    principal: [f32; 2],
+    k1: f32,
+    border: f32,
     beta: f32,
 }
 
+/// Where a texel's point lies in a view.
+struct Look {
+    /// Pixel in the photo (with radial distortion).
+    pixel: [f32; 2],
+    /// Positional certainty `n·(C − p)/‖C − p‖`.
+    certainty: f32,
+    /// Pixel of the rasteriser's undistorted projection, and the camera depth.
+    raster_pixel: [f32; 2],
+    depth: f32,
+}
+
 impl ViewGeometry<'_> {
-    /// The pixel where `p` is seen and its positional certainty `c = n·(C − p)/‖C − p‖`,
-    /// if `p` faces the camera and projects inside the photo minus the border.
-    fn look(&self, p: &Point3<f64>, n: &Vector3<f64>) -> Option<(Point2<f64>, f64)> {
-        let d = self.centre - p;
-        let c = n.dot(&d) / d.norm();
+    /// Where `p` (with unit normal `n`) is seen, if it faces the camera and projects
+    /// inside the photo minus the border.
+    fn look(&self, p: [f32; 3], n: [f32; 3]) -> Option<Look> {
+        let d: [f32; 3] = std::array::from_fn(|c| self.centre[c] - p[c]);
+        let dn = n[0] * d[0] + n[1] * d[1] + n[2] * d[2];
+        // Facing the camera: c > 0 (the sign of c is that of n·d; NaN fails too).
+        if dn.is_nan() || dn <= 0.0 {
+            return None;
+        }
+        let r = &self.rotation;
+        let q: [f32; 3] = std::array::from_fn(|i| {
+            r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2] + self.translation[i]
+        });
+        if q[2].is_nan() || q[2] <= 0.0 {
+            return None;
+        }
+        let inv_z = 1.0 / q[2];
+        let (u, v) = (q[0] * inv_z, q[1] * inv_z);
+        let dist = 1.0 + self.k1 * (u * u + v * v);
+        let (fu, fv) = (self.focal * u, self.focal * v);
+        let x = fu * dist + self.principal[0];
+        let y = fv * dist + self.principal[1];
+        let (w, h) = (self.image.width as f32, self.image.height as f32);
+        let b = self.border;
+        let inside = x >= b && x <= w - b && y >= b && y <= h - b;
+        if !inside {
+            return None;
+        }
+        let c = dn / (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
         if c.is_nan() || c <= 0.0 {
             return None;
         }
-        let x = self.camera.project(p)?;
-        let (w, h) = (f64::from(self.image.width), f64::from(self.image.height));
-        let b = self.border;
-        let inside = x.x >= b && x.x <= w - b && x.y >= b && x.y <= h - b;
-        inside.then_some((x, c))
-    }
-
-    /// The weight `c^β · F` of a texel with certainty `c` and quantised feather `f`.
-    fn weight(&self, c: f64, f: u16) -> f32 {
-        let c = c as f32;
-        let cb = if self.beta == 2.0 {
-            c * c
-        } else {
-            c.powf(self.beta)
-        };
-        cb * f32::from(f) / f32::from(u16::MAX)
+        Some(Look {
+            pixel: [x, y],
+            certainty: c,
+            raster_pixel: [fu + self.principal[0], fv + self.principal[1]],
+            depth: q[2],
+        })
     }
 
     /// The photo's colour at pixel coordinates `x` (bilinear, pixel centres at +0.5,
     /// clamped to the edge).
-    fn sample(&self, x: Point2<f64>) -> [f32; 3] {
+    fn sample(&self, x: [f32; 2]) -> [f32; 3] {
         let img = self.image;
         let (w, h) = (img.width as usize, img.height as usize);
-        let fx = (x.x - 0.5).clamp(0.0, (w - 1) as f64);
-        let fy = (x.y - 0.5).clamp(0.0, (h - 1) as f64);
+        let fx = (x[0] - 0.5).clamp(0.0, (w - 1) as f32);
+        let fy = (x[1] - 0.5).clamp(0.0, (h - 1) as f32);
         let (x0, y0) = (fx as usize, fy as usize); // non-negative: the casts floor
         let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-        let (tx, ty) = ((fx - x0 as f64) as f32, (fy - y0 as f64) as f32);
+        let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
         let px = |x: usize, y: usize| img.pixels[y * w + x];
         let (a, b, c, d) = (px(x0, y0), px(x1, y0), px(x0, y1), px(x1, y1));
         std::array::from_fn(|k| {
@@ -153,12 +249,12 @@ impl ViewGeometry<'_> {
     }
 }
 
-/// What the per-view pass found about one view.
-struct ViewPass {
-    /// Quantised feather per texel (`F · 65535`, at least 1 where valid; 0: not valid).
-    feather: Vec<u16>,
+/// What the visibility pass found about one view over one chunk of rows (or all).
+#[derive(Debug, Clone, Copy, Default)]
+struct ViewStats {
     valid_texels: usize,
-    footprint_px: f64,
+    fp_sum: f64,
+    fp_weight: f64,
 }
 
 /// What the texel pass sums over one chunk of rows.
@@ -180,15 +276,33 @@ impl TexelSums {
     }
 }
 
+/// Splits `data` (`per` entries per island texel) into consecutive pieces of `rows`
+/// texture rows each: `(first row, piece)`.
+fn split_rows<'s, T>(
+    map: &TexelMap,
+    data: &'s mut [T],
+    rows: usize,
+    per: usize,
+) -> Vec<(usize, &'s mut [T])> {
+    let mut out = Vec::with_capacity(map.size.div_ceil(rows));
+    let mut rest = data;
+    for y0 in (0..map.size).step_by(rows) {
+        let y1 = (y0 + rows).min(map.size);
+        let n = (map.row_start[y1] - map.row_start[y0]) as usize * per;
+        let (piece, tail) = std::mem::take(&mut rest).split_at_mut(n);
+        out.push((y0, piece));
+        rest = tail;
+    }
+    out
+}
+
 /// The state of one fusion.
 pub(super) struct Fusion<'a> {
     atlas: UvAtlas,
     map: TexelMap,
     grid: Grid,
     surface: Surface<'a>,
-    /// Surface point and normal behind every texel (computed once; zero outside the
-    /// islands).
-    points: Vec<(Point3<f64>, Vector3<f64>)>,
+    planes: Vec<TexelPlane>,
     views: Vec<ViewGeometry<'a>>,
     names: Vec<&'a str>,
     /// The whole mesh as position-index triangles (the occluders).
@@ -213,29 +327,33 @@ impl<'a> Fusion<'a> {
             wrap_x: atlas.wrap_u,
         };
         let surface = Surface::new(positions, &atlas);
-        let points = (0..grid.len())
-            .into_par_iter()
-            .map(|i| {
-                if map.is_island(i) {
-                    surface.at(map.triangle[i], map.barycentric[i])
-                } else {
-                    (Point3::origin(), Vector3::zeros())
-                }
-            })
+        let planes = map
+            .raster
+            .iter()
+            .map(|&(t, q)| surface.plane(t, q))
             .collect();
         let occluders = mesh
             .triangles
             .iter()
             .map(|t| t.map(|v| mesh.vertex_position[v as usize]))
             .collect();
+        let f32s = |v: &Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
         let geometry = views
             .iter()
-            .map(|v| ViewGeometry {
-                camera: v.camera,
-                image: v.image,
-                centre: v.camera.centre(),
-                border: config.border_px,
-                beta: config.beta,
+            .map(|v| {
+                let r = v.camera.rotation.matrix();
+                ViewGeometry {
+                    camera: v.camera,
+                    image: v.image,
+                    rotation: std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)] as f32)),
+                    translation: f32s(&v.camera.translation),
+                    centre: f32s(&v.camera.centre().coords),
+                    focal: v.camera.focal_px as f32,
+                    principal: v.camera.principal.map(|c| c as f32),
+                    k1: v.camera.k1 as f32,
+                    border: config.border_px as f32,
+                    beta: config.beta,
+                }
             })
             .collect();
         Ok(Fusion {
@@ -243,7 +361,7 @@ impl<'a> Fusion<'a> {
             map,
             grid,
             surface,
-            points,
+            planes,
             views: geometry,
             names: views.iter().map(|v| v.name).collect(),
             occluders,
@@ -252,88 +370,10 @@ impl<'a> Fusion<'a> {
         })
     }
 
-    /// Surface point and normal behind island texel `i`.
-    fn texel(&self, i: usize) -> (Point3<f64>, Vector3<f64>) {
-        self.points[i]
-    }
-
-    /// Valid texels of view `k` and their feather, and its texel footprint.
-    fn view_pass(&self, k: usize) -> Result<ViewPass, TextureError> {
-        let geo = &self.views[k];
-        let view = geo.raster_view();
-        let raster = raster::rasterize(self.positions, &self.occluders, &view, false)?;
-        let tolerance = DEPTH_TOLERANCE * self.surface.extent;
-        let footprint = self.footprints(&view);
-        let len = self.grid.len();
-        let w = self.grid.width;
-        let beta = f64::from(self.config.beta);
-        let mut valid = vec![false; len];
-        // Per chunk of rows: valid texels and the footprint sums, reduced in row order.
-        let partial: Vec<(usize, f64, f64)> = valid
-            .par_chunks_mut(w * CHUNK_ROWS)
-            .enumerate()
-            .map(|(chunk, valid)| {
-                let base = chunk * w * CHUNK_ROWS;
-                let (mut n, mut fp_sum, mut fp_weight) = (0usize, 0.0f64, 0.0f64);
-                for (j, ok) in valid.iter_mut().enumerate() {
-                    let i = base + j;
-                    if !self.map.is_island(i) {
-                        continue;
-                    }
-                    let (p, nrm) = self.texel(i);
-                    let Some((_, c)) = geo.look(&p, &nrm) else {
-                        continue;
-                    };
-                    if raster.is_visible(&view, &p, tolerance) {
-                        *ok = true;
-                        n += 1;
-                        let cb = pow_beta(c, beta);
-                        fp_sum += cb * f64::from(footprint[self.map.triangle[i] as usize]);
-                        fp_weight += cb;
-                    }
-                }
-                (n, fp_sum, fp_weight)
-            })
-            .collect();
-        drop(raster);
-        let (mut valid_texels, mut fp_sum, mut fp_weight) = (0usize, 0.0f64, 0.0f64);
-        for (n, s, wt) in partial {
-            valid_texels += n;
-            fp_sum += s;
-            fp_weight += wt;
-        }
-        let source: Vec<bool> = (0..len)
-            .into_par_iter()
-            .map(|i| self.map.is_island(i) && !valid[i])
-            .collect();
-        let distance = grid::chamfer_distance(self.grid, &source);
-        drop(source);
-        let d_f = self.config.feather_texels;
-        let feather = valid
-            .par_iter()
-            .zip(&distance)
-            .map(|(&ok, &d)| {
-                if !ok {
-                    return 0;
-                }
-                let f = if d_f > 0.0 {
-                    let t = (d / d_f).clamp(0.0, 1.0);
-                    t * t * (3.0 - 2.0 * t)
-                } else {
-                    1.0
-                };
-                ((f * f32::from(u16::MAX)).round() as u16).max(1)
-            })
-            .collect();
-        Ok(ViewPass {
-            feather,
-            valid_texels,
-            footprint_px: if fp_weight > 0.0 {
-                fp_sum / fp_weight
-            } else {
-                0.0
-            },
-        })
+    /// Surface point and unit normal behind island texel `j` of row `y`.
+    fn texel(&self, y: usize, j: usize) -> ([f32; 3], [f32; 3]) {
+        let plane = &self.planes[self.map.triangle[j] as usize];
+        plane.at(usize::from(self.map.col[j]), y)
     }
 
     /// Per atlas triangle, the size of one texel in the photo of `view`, pixels: the
@@ -366,72 +406,260 @@ impl<'a> Fusion<'a> {
             .collect()
     }
 
+    /// Per island texel and view (`K` entries per texel), the quantised `c^β` of the
+    /// positional certainty (`c^β · 65535`, at least 1 where the view is valid; 0: not
+    /// valid), and each view's valid count and footprint sums.
+    fn visibility(&self) -> Result<(Vec<u16>, Vec<ViewStats>), TextureError> {
+        let k_views = self.views.len();
+        let tolerance = DEPTH_TOLERANCE * self.surface.extent;
+        // Per view: the z-buffer as visibility limits, and the texel footprints.
+        let per_view = self
+            .views
+            .par_iter()
+            .map(|geo| {
+                let view = geo.raster_view();
+                let depth = raster::rasterize_depth(self.positions, &self.occluders, &view, false)?;
+                Ok((depth.visibility(tolerance), self.footprints(&view)))
+            })
+            .collect::<Result<Vec<(VisibilityMap, Vec<f32>)>, TextureError>>()?;
+        // Per raster triangle and view: whether the triangle faces away from the camera
+        // everywhere. Over the triangle, n·(C − p) with n and p interpolated from the
+        // corners is Σᵢⱼ bᵢ bⱼ Nᵢ·(C − Pⱼ) (barycentrics b ≥ 0): not positive anywhere
+        // if no term is positive.
+        let back: Vec<bool> = self
+            .map
+            .raster
+            .iter()
+            .flat_map(|&(t, _)| {
+                let corners = self.surface.corners[t as usize].map(|p| p as usize);
+                self.views.iter().map(move |geo| {
+                    let centre = geo.camera.centre();
+                    corners.iter().all(|&i| {
+                        corners.iter().all(|&j| {
+                            self.surface.normals[i].dot(&(centre - self.positions[j])) <= 0.0
+                        })
+                    })
+                })
+            })
+            .collect();
+        let mut valid = vec![0u16; self.map.len() * k_views];
+        let partial: Vec<Vec<ViewStats>> = split_rows(&self.map, &mut valid, CHUNK_ROWS, k_views)
+            .into_par_iter()
+            .map(|(y0, valid)| {
+                let mut stats = vec![ViewStats::default(); k_views];
+                let base = self.map.row_start[y0] as usize;
+                let y1 = (y0 + CHUNK_ROWS).min(self.map.size);
+                for y in y0..y1 {
+                    for j in self.map.row(y) {
+                        let (p, n) = self.texel(y, j);
+                        let flags = &mut valid[(j - base) * k_views..][..k_views];
+                        let back = &back[self.map.triangle[j] as usize * k_views..][..k_views];
+                        for (k, geo) in self.views.iter().enumerate() {
+                            if back[k] {
+                                continue;
+                            }
+                            let Some(look) = geo.look(p, n) else {
+                                continue;
+                            };
+                            let (vis, footprint) = &per_view[k];
+                            let [rx, ry] = look.raster_pixel;
+                            if vis.is_visible(rx, ry, look.depth) {
+                                let cb = pow_beta(look.certainty.min(1.0), geo.beta);
+                                flags[k] = quantise(cb);
+                                let s = &mut stats[k];
+                                s.valid_texels += 1;
+                                let cb = f64::from(cb);
+                                let t = self.map.atlas_triangle(j) as usize;
+                                s.fp_sum += cb * f64::from(footprint[t]);
+                                s.fp_weight += cb;
+                            }
+                        }
+                    }
+                }
+                stats
+            })
+            .collect();
+        let mut stats = vec![ViewStats::default(); k_views];
+        for p in partial {
+            for (s, q) in stats.iter_mut().zip(p) {
+                s.valid_texels += q.valid_texels;
+                s.fp_sum += q.fp_sum;
+                s.fp_weight += q.fp_weight;
+            }
+        }
+        Ok((valid, stats))
+    }
+
+    /// The quantised feather of every view (`F · 65535`, at least 1 where valid; 0: not
+    /// valid), per island texel. The chamfer distance is taken over bands of rows, each
+    /// with the rows within the feather width above and below it: a distance below the
+    /// feather width is reached within them, and larger ones all give `F = 1`.
+    fn feathers(&self, valid: &[u16]) -> Vec<Vec<u16>> {
+        let k_views = self.views.len();
+        let len = self.map.len();
+        let d_f = self.config.feather_texels;
+        let mut feathers = vec![vec![0u16; len]; k_views];
+        let halo = d_f.ceil() as usize + 1;
+        let n = self.map.size;
+        let jobs: Vec<(usize, usize, &mut [u16])> = feathers
+            .iter_mut()
+            .enumerate()
+            .flat_map(|(k, f)| {
+                split_rows(&self.map, f, FEATHER_ROWS, 1)
+                    .into_iter()
+                    .map(move |(y0, piece)| (k, y0, piece))
+            })
+            .collect();
+        jobs.into_par_iter().for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(d, scratch), (k, y0, out)| {
+                let y1 = (y0 + FEATHER_ROWS).min(n);
+                let base = self.map.row_start[y0] as usize;
+                let end = self.map.row_start[y1] as usize;
+                let is_valid = |j: usize| valid[j * k_views + k] != 0;
+                if !(base..end).any(is_valid) {
+                    return;
+                }
+                if d_f <= 0.0 {
+                    for j in base..end {
+                        if is_valid(j) {
+                            out[j - base] = u16::MAX;
+                        }
+                    }
+                    return;
+                }
+                let (w0, w1) = (y0.saturating_sub(halo), (y1 + halo).min(n));
+                // Columns: all with wrapping; else those within the halo of the band's valid
+                // texels (a nearer source lies within them).
+                let (x0, x1) = if self.grid.wrap_x {
+                    (0, n)
+                } else {
+                    let cols = (base..end)
+                        .filter(|&j| is_valid(j))
+                        .map(|j| self.map.col[j]);
+                    let (lo, hi) = cols.fold((u16::MAX, 0), |(lo, hi), x| (lo.min(x), hi.max(x)));
+                    let (lo, hi) = (usize::from(lo), usize::from(hi));
+                    (lo.saturating_sub(halo), (hi + halo + 1).min(n))
+                };
+                let ww = x1 - x0;
+                d.clear();
+                d.resize((w1 - w0) * ww, f32::INFINITY);
+                for y in w0..w1 {
+                    let row = &mut d[(y - w0) * ww..][..ww];
+                    for j in self.map.row(y) {
+                        let x = usize::from(self.map.col[j]);
+                        if (x0..x1).contains(&x) && !is_valid(j) {
+                            row[x - x0] = 0.0;
+                        }
+                    }
+                }
+                let window = Grid {
+                    width: ww,
+                    height: w1 - w0,
+                    wrap_x: self.grid.wrap_x,
+                };
+                grid::chamfer_in_place(window, d, halo, scratch);
+                for y in y0..y1 {
+                    let row = &d[(y - w0) * ww..][..ww];
+                    for j in self.map.row(y) {
+                        if !is_valid(j) {
+                            continue;
+                        }
+                        let x = usize::from(self.map.col[j]) - x0;
+                        let t = (row[x] / d_f).clamp(0.0, 1.0);
+                        let f = t * t * (3.0 - 2.0 * t);
+                        out[j - base] = quantise(f);
+                    }
+                }
+            },
+        );
+        feathers
+    }
+
     pub(super) fn run(self) -> Result<Fused, TextureError> {
         let k_views = self.views.len();
         let len = self.grid.len();
+        let n = self.map.size;
 
-        // Per view: valid texels and feathers (views in parallel, in input order).
-        let passes = (0..k_views)
-            .into_par_iter()
-            .map(|k| self.view_pass(k))
-            .collect::<Result<Vec<_>, _>>()?;
-        let summary: Vec<(usize, f64)> = passes
+        // Per view: valid texels and feathers.
+        let (certainty, stats) = self.visibility()?;
+        let feathers = self.feathers(&certainty);
+        let weight_of = |j: usize, k: usize| {
+            let (c, f) = (certainty[j * k_views + k], feathers[k][j]);
+            f32::from(c) * f32::from(f) / (65535.0 * 65535.0)
+        };
+        let summary: Vec<(usize, f64)> = stats
             .iter()
-            .map(|p| (p.valid_texels, p.footprint_px))
+            .map(|s| {
+                let fp = if s.fp_weight > 0.0 {
+                    s.fp_sum / s.fp_weight
+                } else {
+                    0.0
+                };
+                (s.valid_texels, fp)
+            })
             .collect();
 
         // Per texel, all views at once: summed weight, dominant view, blend shares and
         // the overlaps for the gains. Chunks of rows in parallel, their sums reduced in
         // row order.
-        let w = self.grid.width;
-        let mut weight_sum = vec![0.0f32; len];
+        let mut weight_sum = vec![0.0f32; self.map.len()];
         let mut dominant: Vec<Option<u8>> = vec![None; len];
         let gain_compensation = self.config.gain_compensation;
-        let partial: Vec<TexelSums> = weight_sum
-            .par_chunks_mut(w * CHUNK_ROWS)
-            .zip(dominant.par_chunks_mut(w * CHUNK_ROWS))
-            .enumerate()
-            .map(|(chunk, (weight_sum, dominant))| {
-                let base = chunk * w * CHUNK_ROWS;
+        // The overlaps for the gains are taken on a lattice of at most 512² texels.
+        let lattice = (n / GAIN_LATTICE).max(1);
+        let partial: Vec<TexelSums> = split_rows(&self.map, &mut weight_sum, CHUNK_ROWS, 1)
+            .into_par_iter()
+            .zip(dominant.par_chunks_mut(n * CHUNK_ROWS))
+            .map(|((y0, weight_sum), dominant)| {
+                let base = self.map.row_start[y0] as usize;
                 let mut sums = TexelSums::new(k_views, gain_compensation);
                 let mut samples: Vec<(usize, f32, [f32; 3])> = Vec::with_capacity(k_views);
-                for (j, (ws, dom)) in weight_sum.iter_mut().zip(dominant.iter_mut()).enumerate() {
-                    let i = base + j;
-                    if !self.map.is_island(i) {
-                        continue;
-                    }
-                    samples.clear();
-                    let (p, n) = self.texel(i);
-                    for (k, (geo, pass)) in self.views.iter().zip(&passes).enumerate() {
-                        let f = pass.feather[i];
-                        if f == 0 {
+                for y in y0..(y0 + CHUNK_ROWS).min(n) {
+                    let lattice_row = gain_compensation && y % lattice == 0;
+                    for j in self.map.row(y) {
+                        samples.clear();
+                        let x = usize::from(self.map.col[j]);
+                        let on_lattice = lattice_row && x % lattice == 0;
+                        let mut texel = None;
+                        for (k, geo) in self.views.iter().enumerate() {
+                            let f = feathers[k][j];
+                            if f == 0 {
+                                continue;
+                            }
+                            let colour = if on_lattice {
+                                let (p, nrm) = *texel.get_or_insert_with(|| self.texel(y, j));
+                                match geo.look(p, nrm) {
+                                    Some(look) => geo.sample(look.pixel),
+                                    None => continue,
+                                }
+                            } else {
+                                [0.0; 3]
+                            };
+                            samples.push((k, weight_of(j, k), colour));
+                        }
+                        let total: f32 = samples.iter().map(|s| s.1).sum();
+                        weight_sum[j - base] = total;
+                        if total < HOLE_WEIGHT {
                             continue;
                         }
-                        if let Some((x, c)) = geo.look(&p, &n) {
-                            samples.push((k, geo.weight(c, f), geo.sample(x)));
+                        sums.seen_texels += 1;
+                        let mut best = 0;
+                        for (b, s) in samples.iter().enumerate() {
+                            sums.share[s.0] += f64::from(s.1 / total);
+                            if s.1 > samples[best].1 {
+                                best = b;
+                            }
                         }
-                    }
-                    let total: f32 = samples.iter().map(|s| s.1).sum();
-                    *ws = total;
-                    if total < HOLE_WEIGHT {
-                        continue;
-                    }
-                    sums.seen_texels += 1;
-                    let mut best = 0;
-                    for (j, s) in samples.iter().enumerate() {
-                        sums.share[s.0] += f64::from(s.1 / total);
-                        if s.1 > samples[best].1 {
-                            best = j;
-                        }
-                    }
-                    let k_best = samples[best].0;
-                    *dom = Some(k_best as u8); // k < MAX_VIEWS = 255
-                    sums.dominant_texels[k_best] += 1;
-                    if let Some(overlaps) = &mut sums.overlaps {
-                        for (a, sa) in samples.iter().enumerate() {
-                            for sb in &samples[a + 1..] {
-                                let w = f64::from(sa.1.min(sb.1));
-                                overlaps.add(sa.0, sb.0, w, sa.2, sb.2);
+                        let k_best = samples[best].0;
+                        dominant[(y - y0) * n + x] = Some(k_best as u8); // k < MAX_VIEWS = 255
+                        sums.dominant_texels[k_best] += 1;
+                        if let (true, Some(overlaps)) = (on_lattice, &mut sums.overlaps) {
+                            for (a, sa) in samples.iter().enumerate() {
+                                for sb in &samples[a + 1..] {
+                                    let w = f64::from(sa.1.min(sb.1));
+                                    overlaps.add(sa.0, sb.0, w, sa.2, sb.2);
+                                }
                             }
                         }
                     }
@@ -464,68 +692,69 @@ impl<'a> Fusion<'a> {
         };
 
         // Multiband blend, one view at a time (each view's texels in parallel).
-        let mut blend = grid::BlendPyramid::new(self.grid, self.config.bands());
-        // One set of buffers for all views, cleared before each.
-        let mut colour = vec![[0.0f32; 3]; len];
-        let mut known = vec![false; len];
-        let mut weight = vec![[0.0f32]; len];
-        for (k, (geo, pass)) in self.views.iter().zip(&passes).enumerate() {
-            if pass.valid_texels == 0 {
+        let mut blend = Blend::new(self.grid, self.map.len(), self.config.bands());
+        for (k, geo) in self.views.iter().enumerate() {
+            if stats[k].valid_texels == 0 {
                 continue;
             }
             let gain = gains[k];
-            colour
-                .par_chunks_mut(w)
-                .zip(known.par_chunks_mut(w))
-                .zip(weight.par_chunks_mut(w))
-                .enumerate()
-                .for_each(|(y, ((colour, known), weight))| {
-                    colour.fill([0.0; 3]);
-                    known.fill(false);
-                    weight.fill([0.0]);
-                    for x in 0..w {
-                        let i = y * w + x;
-                        let f = pass.feather[i];
-                        if f == 0 {
-                            continue;
-                        }
-                        let (p, n) = self.texel(i);
-                        let Some((px, c)) = geo.look(&p, &n) else {
-                            continue;
-                        };
-                        let s = geo.sample(px);
-                        colour[x] = std::array::from_fn(|ch| s[ch] * gain[ch]);
-                        known[x] = true;
-                        if weight_sum[i] >= HOLE_WEIGHT {
-                            weight[x] = [geo.weight(c, f) / weight_sum[i]];
+            let feather = &feathers[k];
+            let weight_sum = &weight_sum;
+            split_rows(&self.map, &mut blend.view, CHUNK_ROWS, 1)
+                .into_par_iter()
+                .for_each(|(y0, cur)| {
+                    let base = self.map.row_start[y0] as usize;
+                    for y in y0..(y0 + CHUNK_ROWS).min(n) {
+                        for j in self.map.row(y) {
+                            let f = feather[j];
+                            if f == 0 {
+                                continue;
+                            }
+                            let (p, nrm) = self.texel(y, j);
+                            // A valid texel always looks into the photo: the same test
+                            // passed in the visibility pass.
+                            let (colour, weight) = match geo.look(p, nrm) {
+                                Some(look) => {
+                                    let s = geo.sample(look.pixel);
+                                    let ws = weight_sum[j];
+                                    let w = if ws >= HOLE_WEIGHT {
+                                        weight_of(j, k) / ws
+                                    } else {
+                                        0.0
+                                    };
+                                    (std::array::from_fn(|c| s[c] * gain[c]), w)
+                                }
+                                None => ([0.0; 3], 0.0),
+                            };
+                            cur[j - base] = [colour[0], colour[1], colour[2], weight];
                         }
                     }
                 });
-            grid::push_pull(self.grid, &mut colour, &known);
-            blend.add(&colour, &weight);
+            blend.add(&self.map, feather);
         }
-        drop((colour, known, weight));
-        drop(passes);
-        let mut texture = blend.collapse();
+        drop(feathers);
+        let seen: Vec<bool> = weight_sum.iter().map(|&w| w >= HOLE_WEIGHT).collect();
+        drop(weight_sum);
+        let mut texture = blend.collapse(&self.map, &seen);
 
         // Holes, background and gutter.
-        let seen: Vec<bool> = weight_sum.par_iter().map(|&w| w >= HOLE_WEIGHT).collect();
-        drop(weight_sum);
-        texture.par_iter_mut().for_each(|t| {
-            for c in t.iter_mut() {
-                *c = c.max(0.0);
+        let mut known = vec![false; len];
+        let mut island = vec![false; len];
+        for y in 0..n {
+            for j in self.map.row(y) {
+                let i = self.map.index(y, j);
+                island[i] = true;
+                known[i] = seen[j];
             }
-        });
-        grid::push_pull(self.grid, &mut texture, &seen);
+        }
         drop(seen);
-        let island: Vec<bool> = (0..len)
-            .into_par_iter()
-            .map(|i| self.map.is_island(i))
-            .collect();
+        grid::push_pull(self.grid, &mut texture, &known);
+        drop(known);
         grid::dilate(self.grid, &mut texture, &island, self.config.dilate());
+        drop(island);
 
         // Provenance and warnings.
-        let island_texels = self.map.island_texels;
+        let island_texels = self.map.len();
         let mut warnings = Vec::new();
         let overlap = self.map.uv_area_texels - island_texels as f64;
         if overlap > (0.01 * self.map.uv_area_texels).max(64.0) {
@@ -588,5 +817,366 @@ impl<'a> Fusion<'a> {
             },
             warnings,
         })
+    }
+}
+
+/// [`grid::reduce_line`] for the coarse texels `c0..=c1` only, whose taps read fine
+/// texels `f0..f1` (clamped columns, no wrapping).
+fn reduce_span(
+    grid: Grid,
+    line: &[[f32; 5]],
+    out: &mut [[f32; 5]],
+    c0: usize,
+    c1: usize,
+    f0: usize,
+    f1: usize,
+) {
+    for (x, o) in out.iter_mut().enumerate().take(c1 + 1).skip(c0) {
+        let mut acc = [0.0f32; 5];
+        for (m, k) in KERNEL.iter().enumerate() {
+            let i = grid.col(2 * x as isize + m as isize - 2);
+            debug_assert!((f0..f1).contains(&i));
+            let s = line[i];
+            for c in 0..5 {
+                acc[c] += k * s[c];
+            }
+        }
+        *o = acc;
+    }
+}
+
+/// The multiband blend in progress (Burt & Adelson 1983): per level, the weighted sum of
+/// the views' Laplacian bands and the sum of their weights, accumulated one view at a
+/// time, so only one view's pyramid exists at once.
+///
+/// A view's Gaussian pyramid is taken of its colour premultiplied by its valid mask
+/// together with the mask (normalised convolution): level `l`'s colour is
+/// `G_l = reduce^l(M·T) / reduce^l(M)`, defined wherever the view's weight pyramid is
+/// non-zero, so the view needs no filling where it is not valid. The finest level lives
+/// on the island texels only; the coarser levels are dense grids.
+struct Blend {
+    /// Level grids, finest first.
+    grids: Vec<Grid>,
+    /// Finest level, per island texel: weighted band sum (RGB) and weight sum.
+    fine: Vec<[f32; 4]>,
+    /// Coarser levels 1..: weighted band sum and weight sum per texel.
+    coarse: Vec<Vec<[f32; 4]>>,
+    /// The view being added, per island texel: gained colour and normalised weight
+    /// (meaningful where the view is valid).
+    view: Vec<[f32; 4]>,
+    /// The view's coarser levels: premultiplied colour, mask and weight.
+    levels: Vec<Vec<[f32; 5]>>,
+    /// The view's coarser levels' colours `G_l`.
+    colours: Vec<Vec<[f32; 3]>>,
+    /// Scratch rows of the reduce.
+    rows: Vec<[f32; 5]>,
+}
+
+impl Blend {
+    fn new(grid: Grid, island: usize, bands: u32) -> Blend {
+        let mut grids = vec![grid];
+        for _ in 1..bands.max(1) {
+            let g = grids.last().copied().unwrap_or(grid).half();
+            grids.push(g);
+        }
+        let coarse = grids[1..].iter().map(|g| vec![[0.0; 4]; g.len()]).collect();
+        Blend {
+            fine: vec![[0.0; 4]; island],
+            coarse,
+            view: vec![[0.0; 4]; island],
+            levels: vec![Vec::new(); grids.len() - 1],
+            colours: vec![Vec::new(); grids.len() - 1],
+            rows: Vec::new(),
+            grids,
+        }
+    }
+
+    /// Adds the view held in `self.view`, valid where `feather` is non-zero.
+    fn add(&mut self, map: &TexelMap, feather: &[u16]) {
+        let top = self.grids.len() - 1;
+        let view = &self.view;
+        if top == 0 {
+            self.fine
+                .par_iter_mut()
+                .zip(view.par_iter().zip(feather.par_iter()))
+                .for_each(|(acc, (v, &f))| {
+                    if f != 0 && v[3] != 0.0 {
+                        for c in 0..3 {
+                            acc[c] += v[3] * v[c];
+                        }
+                        acc[3] += v[3];
+                    }
+                });
+            return;
+        }
+        // Level 1 straight from the island texels: the vertical filter first (scattering
+        // the valid texels of the five rows), then the horizontal one.
+        let fine_grid = self.grids[0];
+        let g1 = self.grids[1];
+        let n = fine_grid.width;
+        let level1 = &mut self.levels[0];
+        level1.resize(g1.len(), [0.0; 5]);
+        level1.par_chunks_mut(g1.width).enumerate().for_each_init(
+            Vec::new,
+            |line: &mut Vec<[f32; 5]>, (cy, out)| {
+                // `line` is all zero between calls.
+                line.resize(n, [0.0; 5]);
+                let (mut lo, mut hi) = (usize::MAX, 0usize);
+                for (m, km) in KERNEL.iter().enumerate() {
+                    let y = fine_grid.row(2 * cy as isize + m as isize - 2);
+                    for j in map.row(y) {
+                        if feather[j] == 0 {
+                            continue;
+                        }
+                        let v = view[j];
+                        let x = usize::from(map.col[j]);
+                        let o = &mut line[x];
+                        for c in 0..3 {
+                            o[c] += km * v[c];
+                        }
+                        o[3] += km;
+                        o[4] += km * v[3];
+                        lo = lo.min(x);
+                        hi = hi.max(x);
+                    }
+                }
+                if lo > hi {
+                    out.fill([0.0; 5]);
+                    return;
+                }
+                if fine_grid.wrap_x {
+                    grid::reduce_line(fine_grid, line, out);
+                } else {
+                    // Coarse texels whose taps (2x − 2 ..= 2x + 2, clamped) reach the
+                    // touched texels lo..=hi; the others are zero.
+                    let (c0, c1) = (lo.saturating_sub(2) / 2, ((hi + 2) / 2).min(out.len() - 1));
+                    out.fill([0.0; 5]);
+                    let f0 = (2 * c0).saturating_sub(2);
+                    let f1 = (2 * c1 + 3).min(n);
+                    reduce_span(fine_grid, line, out, c0, c1, f0, f1);
+                }
+                line[lo..=hi].fill([0.0; 5]);
+            },
+        );
+        for l in 1..top {
+            let (done, rest) = self.levels.split_at_mut(l);
+            grid::reduce_into(self.grids[l], &done[l - 1], &mut self.rows, &mut rest[0]);
+        }
+        for (colours, level) in self.colours.iter_mut().zip(&self.levels) {
+            colours.resize(level.len(), [0.0; 3]);
+            colours
+                .par_iter_mut()
+                .zip(level.par_iter())
+                .for_each(|(g, v)| {
+                    *g = if v[3] > 0.0 {
+                        let s = 1.0 / v[3];
+                        [v[0] * s, v[1] * s, v[2] * s]
+                    } else {
+                        [0.0; 3]
+                    };
+                });
+        }
+        // The finest band, T − expand(G_1), on the valid texels.
+        let g1_colours = &self.colours[0];
+        split_rows(map, &mut self.fine, CHUNK_ROWS, 1)
+            .into_par_iter()
+            .for_each(|(y0, acc)| {
+                let base = map.row_start[y0] as usize;
+                for y in y0..(y0 + CHUNK_ROWS).min(map.size) {
+                    for j in map.row(y) {
+                        let v = view[j];
+                        if feather[j] == 0 || v[3] == 0.0 {
+                            continue;
+                        }
+                        let up = grid::expand_at(g1, g1_colours, usize::from(map.col[j]), y);
+                        let a = &mut acc[j - base];
+                        for c in 0..3 {
+                            a[c] += v[3] * (v[c] - up[c]);
+                        }
+                        a[3] += v[3];
+                    }
+                }
+            });
+        // The coarser bands, G_l − expand(G_{l+1}), and the residual.
+        for l in 1..=top {
+            let g = self.grids[l];
+            let fw = g.width;
+            let level = &self.levels[l - 1];
+            let colours = &self.colours[l - 1];
+            let acc = &mut self.coarse[l - 1];
+            if l < top {
+                grid::expand_rows(
+                    self.grids[l + 1],
+                    &self.colours[l],
+                    g,
+                    acc.par_chunks_mut(fw),
+                    |y, up, acc| {
+                        let (lv, gc) = (&level[y * fw..], &colours[y * fw..]);
+                        for x in 0..fw {
+                            let a = lv[x][4];
+                            if a != 0.0 {
+                                for c in 0..3 {
+                                    acc[x][c] += a * (gc[x][c] - up[x][c]);
+                                }
+                                acc[x][3] += a;
+                            }
+                        }
+                    },
+                );
+            } else {
+                acc.par_iter_mut()
+                    .zip(level.par_iter().zip(colours.par_iter()))
+                    .for_each(|(acc, (lv, gc))| {
+                        let a = lv[4];
+                        if a != 0.0 {
+                            for c in 0..3 {
+                                acc[c] += a * gc[c];
+                            }
+                            acc[3] += a;
+                        }
+                    });
+            }
+        }
+    }
+
+    /// Divides each band by its weight (0 where no view has weight) and collapses the
+    /// pyramid; returns the full texture, set on the `seen` island texels (the others
+    /// are 0), clamped to non-negative values.
+    fn collapse(self, map: &TexelMap, seen: &[bool]) -> Vec<[f32; 3]> {
+        fn band(v: [f32; 4]) -> [f32; 3] {
+            if v[3] > 1e-12 {
+                let s = 1.0 / v[3];
+                [v[0] * s, v[1] * s, v[2] * s]
+            } else {
+                [0.0; 3]
+            }
+        }
+        let top = self.grids.len() - 1;
+        let mut coarse = self.coarse;
+        // The collapsed coarser levels, from the residual up to level 1.
+        let mut up: Option<Vec<[f32; 3]>> = None;
+        for l in (1..=top).rev() {
+            let acc = std::mem::take(&mut coarse[l - 1]);
+            let g = self.grids[l];
+            let mut out: Vec<[f32; 3]> = acc.par_iter().map(|&v| band(v)).collect();
+            if let Some(prev) = &up {
+                let fw = g.width;
+                grid::expand_rows(
+                    self.grids[l + 1],
+                    prev,
+                    g,
+                    out.par_chunks_mut(fw),
+                    |_, e, out| {
+                        for x in 0..fw {
+                            for c in 0..3 {
+                                out[x][c] += e[x][c];
+                            }
+                        }
+                    },
+                );
+            }
+            up = Some(out);
+        }
+        let n = map.size;
+        let mut texture = vec![[0.0f32; 3]; n * n];
+        let fine = &self.fine;
+        let g1 = self.grids.get(1).copied();
+        texture.par_chunks_mut(n).enumerate().for_each(|(y, row)| {
+            for j in map.row(y) {
+                if !seen[j] {
+                    continue;
+                }
+                let x = usize::from(map.col[j]);
+                let mut v = band(fine[j]);
+                if let (Some(g1), Some(up)) = (g1, &up) {
+                    let e = grid::expand_at(g1, up, x, y);
+                    for c in 0..3 {
+                        v[c] += e[c];
+                    }
+                }
+                row[x] = v.map(|c| c.max(0.0));
+            }
+        });
+        texture
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `size × size` map whose every texel is an island texel.
+    fn full_map(size: usize) -> TexelMap {
+        TexelMap {
+            size,
+            row_start: (0..=size).map(|y| (y * size) as u32).collect(),
+            col: (0..size * size).map(|i| (i % size) as u16).collect(),
+            triangle: vec![0; size * size],
+            raster: Vec::new(),
+            uv_area_texels: (size * size) as f64,
+        }
+    }
+
+    #[test]
+    fn laplacian_collapse_reconstructs_one_view() {
+        let n = 16;
+        let map = full_map(n);
+        let colour: Vec<[f32; 3]> = (0..n * n)
+            .map(|i| [(i % 7) as f32, (i % 5) as f32 * 0.5, (i / 16) as f32])
+            .collect();
+        for wrap_x in [false, true] {
+            let grid = Grid {
+                width: n,
+                height: n,
+                wrap_x,
+            };
+            for bands in [1, 3] {
+                let mut blend = Blend::new(grid, n * n, bands);
+                for (v, c) in blend.view.iter_mut().zip(&colour) {
+                    *v = [c[0], c[1], c[2], 1.0];
+                }
+                blend.add(&map, &vec![u16::MAX; n * n]);
+                let out = blend.collapse(&map, &vec![true; n * n]);
+                for (a, b) in out.iter().zip(&colour) {
+                    for c in 0..3 {
+                        assert!((a[c] - b[c]).abs() < 1e-4, "{a:?} {b:?}");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_view_valid_on_part_of_the_grid_keeps_its_colour_there() {
+        // Normalised convolution: a flat colour on the valid half stays flat up to the
+        // edge of the valid region (no dark halo from the invalid half).
+        let n = 32;
+        let map = full_map(n);
+        let grid = Grid {
+            width: n,
+            height: n,
+            wrap_x: false,
+        };
+        let mut blend = Blend::new(grid, n * n, 4);
+        let feather: Vec<u16> = (0..n * n)
+            .map(|i| if i % n < n / 2 { u16::MAX } else { 0 })
+            .collect();
+        for (v, &f) in blend.view.iter_mut().zip(&feather) {
+            *v = if f > 0 {
+                [0.6, 0.4, 0.2, 1.0]
+            } else {
+                [9.0, 9.0, 9.0, 0.0]
+            };
+        }
+        blend.add(&map, &feather);
+        let seen: Vec<bool> = feather.iter().map(|&f| f > 0).collect();
+        let out = blend.collapse(&map, &seen);
+        for (i, a) in out.iter().enumerate() {
+            if seen[i] {
+                for (c, want) in [0.6, 0.4, 0.2].into_iter().enumerate() {
+                    assert!((a[c] - want).abs() < 1e-5, "texel {i}: {a:?}");
+                }
+            }
+        }
     }
 }

@@ -24,7 +24,7 @@ impl Grid {
     }
 
     /// Column `x` after clamping or wrapping.
-    fn col(&self, x: isize) -> usize {
+    pub fn col(&self, x: isize) -> usize {
         let w = self.width as isize;
         if self.wrap_x {
             x.rem_euclid(w) as usize
@@ -34,7 +34,7 @@ impl Grid {
     }
 
     /// Row `y` after clamping.
-    fn row(&self, y: isize) -> usize {
+    pub fn row(&self, y: isize) -> usize {
         y.clamp(0, self.height as isize - 1) as usize
     }
 
@@ -68,24 +68,6 @@ impl Grid {
             wrap_x: self.wrap_x,
         }
     }
-
-    /// The up to 8 neighbours of texel `i`, in a fixed order (row above, own row, row
-    /// below; left to right).
-    fn neighbours(&self, i: usize) -> impl Iterator<Item = usize> + '_ {
-        let (x, y) = (i % self.width, i / self.width);
-        let rows = [
-            y.checked_sub(1),
-            Some(y),
-            (y + 1 < self.height).then_some(y + 1),
-        ];
-        let cols = [self.left(x), Some(x), self.right(x)];
-        rows.into_iter().flatten().flat_map(move |r| {
-            cols.into_iter()
-                .flatten()
-                .filter(move |&c| !(r == y && c == x))
-                .map(move |c| r * self.width + c)
-        })
-    }
 }
 
 /// Chamfer distance (steps 1 and √2) in texels from every texel to the nearest
@@ -93,56 +75,91 @@ impl Grid {
 /// with wrapped columns the pair runs twice so distances propagate across the wrap.
 ///
 /// Each row of a pass is done in two steps: first the terms from the previous row (final
-/// for this pass, so this step vectorises), then the sequential scan along the row. The
-/// minimum does not depend on the order of its terms, so this gives exactly the values
-/// of the texel-by-texel raster scan.
-pub(super) fn chamfer_distance(grid: Grid, source: &[bool]) -> Vec<f32> {
-    let (w, h) = (grid.width, grid.height);
+/// for this pass, so this step vectorises), then the scan along the row, in doubling
+/// steps ([`chamfer_in_place`]).
+#[cfg(test)]
+fn chamfer_distance(grid: Grid, source: &[bool]) -> Vec<f32> {
     let mut d: Vec<f32> = source
         .iter()
         .map(|&s| if s { 0.0 } else { f32::INFINITY })
         .collect();
+    chamfer_in_place(grid, &mut d, usize::MAX, &mut Vec::new());
+    d
+}
+
+/// [`chamfer_distance`] on a grid holding 0 at the sources and infinity elsewhere,
+/// in place, exact for distances below `reach` (≤ 2^k − 1 for the k doubling steps used):
+/// the scan along each row propagates over at most `reach` texels, in doubling steps
+/// that vectorise (`row[x] = min(row[x], row[x − s] + s)` for s = 1, 2, 4, …), instead
+/// of one texel at a time. Larger distances come out at least as large as the exact
+/// ones. `scratch` holds a copy of one row.
+pub(super) fn chamfer_in_place(grid: Grid, d: &mut [f32], reach: usize, scratch: &mut Vec<f32>) {
+    let (w, h) = (grid.width, grid.height);
     if w == 0 || h == 0 {
-        return d;
+        return;
     }
     let wrap = grid.wrap_x && w > 1;
+    let mut steps = Vec::new();
+    let mut s = 1usize;
+    while s < w && steps.iter().sum::<usize>() < reach.max(1) {
+        steps.push(s);
+        s *= 2;
+    }
     let rounds = if grid.wrap_x { 2 } else { 1 };
     for _ in 0..rounds {
-        // Forward: left, up-left, up, up-right.
+        // Forward: up-left, up, up-right, then left.
         for y in 0..h {
             let (before, rest) = d.split_at_mut(y * w);
             let row = &mut rest[..w];
-            // The texel left of column 0 (wrapping) is read before this row changes.
-            let wrap_left = row[w - 1];
             if y > 0 {
                 let up = &before[(y - 1) * w..];
                 vertical_terms(row, up, wrap);
             }
-            if wrap {
-                row[0] = row[0].min(wrap_left + 1.0);
-            }
-            for x in 1..w {
-                row[x] = row[x].min(row[x - 1] + 1.0);
+            for &s in &steps {
+                shift_min(row, scratch, s, wrap, true);
             }
         }
-        // Backward: right, down-right, down, down-left.
+        // Backward: down-right, down, down-left, then right.
         for y in (0..h).rev() {
             let (head, after) = d.split_at_mut((y + 1) * w);
             let row = &mut head[y * w..];
-            let wrap_right = row[0];
             if y + 1 < h {
                 let down = &after[..w];
                 vertical_terms(row, down, wrap);
             }
-            if wrap {
-                row[w - 1] = row[w - 1].min(wrap_right + 1.0);
-            }
-            for x in (0..w - 1).rev() {
-                row[x] = row[x].min(row[x + 1] + 1.0);
+            for &s in &steps {
+                shift_min(row, scratch, s, wrap, false);
             }
         }
     }
-    d
+}
+
+/// `row[x] = min(row[x], row[x ∓ s] + s)` from a copy of the row (minus: `from_left`),
+/// wrapping around or clamped away at the ends.
+fn shift_min(row: &mut [f32], scratch: &mut Vec<f32>, s: usize, wrap: bool, from_left: bool) {
+    let w = row.len();
+    scratch.clear();
+    scratch.extend_from_slice(row);
+    let add = s as f32;
+    if from_left {
+        for (o, &v) in row[s..].iter_mut().zip(&scratch[..w - s]) {
+            *o = o.min(v + add);
+        }
+        if wrap {
+            for (o, &v) in row[..s].iter_mut().zip(&scratch[w - s..]) {
+                *o = o.min(v + add);
+            }
+        }
+    } else {
+        for (o, &v) in row[..w - s].iter_mut().zip(&scratch[s..]) {
+            *o = o.min(v + add);
+        }
+        if wrap {
+            for (o, &v) in row[w - s..].iter_mut().zip(&scratch[..s]) {
+                *o = o.min(v + add);
+            }
+        }
+    }
 }
 
 /// `row[x] = min(row[x], other[x] + 1, other[x ± 1] + √2)`, the neighbours of column
@@ -283,29 +300,26 @@ fn fill_from(
 }
 
 /// The binomial filter `[1 4 6 4 1] / 16` of the Burt–Adelson pyramid.
-const KERNEL: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
+pub(super) const KERNEL: [f32; 5] = [1.0 / 16.0, 4.0 / 16.0, 6.0 / 16.0, 4.0 / 16.0, 1.0 / 16.0];
 
 /// One Gaussian pyramid step: blur with [`KERNEL`] and keep every second texel (coarse
-/// texel `i` sits on fine texel `2i`). Rows run in parallel; every value is computed
-/// exactly as by a sequential pass.
-pub(super) fn reduce<const C: usize>(grid: Grid, src: &[[f32; C]]) -> (Grid, Vec<[f32; C]>) {
+/// texel `i` sits on fine texel `2i`), into `out` (resized to the coarser grid), with
+/// `rows` as scratch for the horizontally filtered rows; returns the coarser grid. Rows
+/// run in parallel; every value is computed exactly as by a sequential pass.
+pub(super) fn reduce_into<const C: usize>(
+    grid: Grid,
+    src: &[[f32; C]],
+    rows: &mut Vec<[f32; C]>,
+    out: &mut Vec<[f32; C]>,
+) -> Grid {
     let half = grid.half();
     let (w, hw) = (grid.width, half.width);
-    let mut rows = vec![[0.0f32; C]; hw * grid.height];
+    rows.resize(hw * grid.height, [0.0; C]);
     rows.par_chunks_mut(hw).enumerate().for_each(|(y, out)| {
-        let line = &src[y * w..(y + 1) * w];
-        for (x, o) in out.iter_mut().enumerate() {
-            let mut acc = [0.0f32; C];
-            for (m, k) in KERNEL.iter().enumerate() {
-                let s = line[grid.col(2 * x as isize + m as isize - 2)];
-                for c in 0..C {
-                    acc[c] += k * s[c];
-                }
-            }
-            *o = acc;
-        }
+        reduce_line(grid, &src[y * w..(y + 1) * w], out);
     });
-    let mut out = vec![[0.0f32; C]; half.len()];
+    out.resize(half.len(), [0.0; C]);
+    let rows = &rows[..];
     out.par_chunks_mut(hw).enumerate().for_each(|(y, out)| {
         let taps: [&[[f32; C]]; 5] = std::array::from_fn(|m| {
             let r = grid.row(2 * y as isize + m as isize - 2);
@@ -322,7 +336,87 @@ pub(super) fn reduce<const C: usize>(grid: Grid, src: &[[f32; C]]) -> (Grid, Vec
             *o = acc;
         }
     });
-    (half, out)
+    half
+}
+
+/// The horizontal step of a reduce: `out[x] = Σ_m KERNEL[m] · line[2x + m − 2]` (columns
+/// clamped or wrapped as `grid` says), for one row of `grid`.
+pub(super) fn reduce_line<const C: usize>(grid: Grid, line: &[[f32; C]], out: &mut [[f32; C]]) {
+    let w = line.len();
+    let tap = |o: &mut [f32; C], x: usize, at: &dyn Fn(isize) -> [f32; C]| {
+        let mut acc = [0.0f32; C];
+        for (m, k) in KERNEL.iter().enumerate() {
+            let s = at(2 * x as isize + m as isize - 2);
+            for c in 0..C {
+                acc[c] += k * s[c];
+            }
+        }
+        *o = acc;
+    };
+    // Interior columns read line[2x − 2..=2x + 2] without clamping.
+    let interior = 1..(w.saturating_sub(2) / 2).min(out.len());
+    for (x, o) in out.iter_mut().enumerate() {
+        if interior.contains(&x) {
+            let s = &line[2 * x - 2..2 * x + 3];
+            let mut acc = [0.0f32; C];
+            for c in 0..C {
+                acc[c] = KERNEL[0] * s[0][c]
+                    + KERNEL[1] * s[1][c]
+                    + KERNEL[2] * s[2][c]
+                    + KERNEL[3] * s[3][c]
+                    + KERNEL[4] * s[4][c];
+            }
+            *o = acc;
+        } else {
+            tap(o, x, &|i| line[grid.col(i)]);
+        }
+    }
+}
+
+/// The expand of `src` (on `coarse`) at fine texel `(x, y)` of the grid `coarse` halves:
+/// the value [`expand_rows`] gives there.
+pub(super) fn expand_at(coarse: Grid, src: &[[f32; 3]], x: usize, y: usize) -> [f32; 3] {
+    let cw = coarse.width;
+    let (jx, jy) = (x / 2, y / 2);
+    if jx >= 1 && jy >= 1 && jx + 1 < cw && jy + 1 < coarse.height {
+        // Away from the edges: no clamping, and the odd taps are two.
+        let at = |r: usize, c: usize| src[r * cw + c];
+        let row = |r: usize| -> [f32; 3] {
+            if x.is_multiple_of(2) {
+                let (a, b, c) = (at(r, jx - 1), at(r, jx), at(r, jx + 1));
+                std::array::from_fn(|k| 0.125 * a[k] + 0.75 * b[k] + 0.125 * c[k])
+            } else {
+                let (a, b) = (at(r, jx), at(r, jx + 1));
+                std::array::from_fn(|k| 0.5 * a[k] + 0.5 * b[k])
+            }
+        };
+        return if y.is_multiple_of(2) {
+            let (a, b, c) = (row(jy - 1), row(jy), row(jy + 1));
+            std::array::from_fn(|k| 0.125 * a[k] + 0.75 * b[k] + 0.125 * c[k])
+        } else {
+            let (a, b) = (row(jy), row(jy + 1));
+            std::array::from_fn(|k| 0.5 * a[k] + 0.5 * b[k])
+        };
+    }
+    let tx = expand_taps(x);
+    let mut out = [0.0f32; 3];
+    for (jy, ky) in expand_taps(y) {
+        if ky == 0.0 {
+            continue;
+        }
+        let row = &src[coarse.row(jy) * cw..];
+        let mut acc = [0.0f32; 3];
+        for &(jx, kx) in &tx {
+            let s = row[coarse.col(jx)];
+            for c in 0..3 {
+                acc[c] += kx * s[c];
+            }
+        }
+        for c in 0..3 {
+            out[c] += ky * acc[c];
+        }
+    }
+    out
 }
 
 /// The taps of the expand filter for fine index `i`: fine `2j` takes coarse `j − 1, j,
@@ -337,7 +431,7 @@ fn expand_taps(i: usize) -> [(isize, f32); 3] {
 }
 
 /// The Burt–Adelson expand: upsample `src` (on `coarse`, the [`Grid::half`] of `fine`)
-/// to `fine` with [`KERNEL`] interpolation; the inverse step of [`reduce`]. Each
+/// to `fine` with [`KERNEL`] interpolation; the inverse step of [`reduce_into`]. Each
 /// upsampled row goes to `sink(y, row)` (rows in parallel, each with its own scratch
 /// row), so callers that only combine it with another level need no full-resolution
 /// buffer of it.
@@ -385,151 +479,77 @@ pub(super) fn expand_rows<const C: usize, T: Send>(
     );
 }
 
-/// The multiband blend in progress: per level, the weighted sum of the views' Laplacian
-/// bands and the sum of their weights (Gaussian pyramids of the normalised weight maps),
-/// accumulated one view at a time so only one view's pyramid exists at once.
-pub(super) struct BlendPyramid {
-    levels: Vec<BlendLevel>,
-}
-
-/// One level of a [`BlendPyramid`]: its grid, weighted band sum and weight sum.
-type BlendLevel = (Grid, Vec<[f32; 3]>, Vec<[f32; 1]>);
-
-impl BlendPyramid {
-    /// An empty blend of `bands` levels (≥ 1; level `bands − 1` is the low-pass residual).
-    pub fn new(grid: Grid, bands: u32) -> BlendPyramid {
-        let mut levels = Vec::new();
-        let mut g = grid;
-        for _ in 0..bands.max(1) {
-            levels.push((g, vec![[0.0; 3]; g.len()], vec![[0.0]; g.len()]));
-            g = g.half();
-        }
-        BlendPyramid { levels }
-    }
-
-    /// Adds one view: its colour (filled everywhere) and normalised weight map.
-    /// Transient memory beyond the two inputs: about 10 bytes per texel of the finest
-    /// level (the next level and the expand filter's half-resolution rows).
-    pub fn add(&mut self, colour: &[[f32; 3]], weight: &[[f32; 1]]) {
-        let top = self.levels.len() - 1;
-        // The current level's colour and weight: the caller's buffers at the finest level,
-        // then the reduced levels.
-        let (mut g_own, mut w_own): (Vec<[f32; 3]>, Vec<[f32; 1]>) = (Vec::new(), Vec::new());
-        for l in 0..=top {
-            let (g, w): (&[[f32; 3]], &[[f32; 1]]) = if l == 0 {
-                (colour, weight)
-            } else {
-                (&g_own, &w_own)
-            };
-            let grid = self.levels[l].0;
-            let fw = grid.width;
-            if l < top {
-                let ((half, g_next), (_, w_next)) =
-                    rayon::join(|| reduce(grid, g), || reduce(grid, w));
-                let (_, num, den) = &mut self.levels[l];
-                // The band is g − expand(g_next), weighted by this level's weight.
-                let (g_ref, w_ref) = (g, w);
-                expand_rows(
-                    half,
-                    &g_next,
-                    grid,
-                    num.par_chunks_mut(fw).zip(den.par_chunks_mut(fw)),
-                    |y, up, (num, den)| {
-                        let (g, w) = (&g_ref[y * fw..], &w_ref[y * fw..]);
-                        for x in 0..fw {
-                            let a = w[x][0];
-                            if a != 0.0 {
-                                for c in 0..3 {
-                                    num[x][c] += a * (g[x][c] - up[x][c]);
-                                }
-                                den[x][0] += a;
-                            }
-                        }
-                    },
-                );
-                g_own = g_next;
-                w_own = w_next;
-            } else {
-                let (_, num, den) = &mut self.levels[l];
-                num.par_iter_mut()
-                    .zip(den.par_iter_mut())
-                    .zip(g.par_iter().zip(w.par_iter()))
-                    .for_each(|((num, den), (g, w))| {
-                        let a = w[0];
-                        for c in 0..3 {
-                            num[c] += a * g[c];
-                        }
-                        den[0] += a;
-                    });
-            }
-        }
-    }
-
-    /// Divides each band by its weight (0 where no view has weight) and collapses the
-    /// pyramid into the finest level.
-    pub fn collapse(self) -> Vec<[f32; 3]> {
-        fn band(n: [f32; 3], d: [f32; 1]) -> [f32; 3] {
-            if d[0] > 1e-12 {
-                let s = 1.0 / d[0];
-                [n[0] * s, n[1] * s, n[2] * s]
-            } else {
-                [0.0; 3]
-            }
-        }
-        let mut levels = self.levels;
-        let (mut grid, num, den) = levels.pop().expect("at least one level");
-        let mut out: Vec<[f32; 3]> = num
-            .par_iter()
-            .zip(&den)
-            .map(|(&n, &d)| band(n, d))
-            .collect();
-        while let Some((fine, mut num, den)) = levels.pop() {
-            // The finer band, divided by its weight in place, plus the expanded result.
-            let fw = fine.width;
-            expand_rows(
-                grid,
-                &out,
-                fine,
-                num.par_chunks_mut(fw).zip(den.par_chunks(fw)),
-                |_, up, (num, den)| {
-                    for x in 0..fw {
-                        let b = band(num[x], den[x]);
-                        num[x] = [b[0] + up[x][0], b[1] + up[x][1], b[2] + up[x][2]];
-                    }
-                },
-            );
-            out = num;
-            grid = fine;
-        }
-        out
-    }
-}
-
 /// Grows the texels outside `inside` by up to `rings` rings (8-neighbourhood), each new
 /// texel copying the colour of the texel it grew from (the first one, in a fixed order),
 /// so the gutter around a UV island repeats the island's edge texels.
 pub(super) fn dilate(grid: Grid, colour: &mut [[f32; 3]], inside: &[bool], rings: u32) {
     let mut done = inside.to_vec();
+    let w = grid.width;
     // In index order (rayon's collect keeps it).
-    let mut frontier: Vec<usize> = (0..grid.len())
+    let h = grid.height;
+    let rows: Vec<Vec<u32>> = (0..h)
         .into_par_iter()
-        .filter(|&i| inside[i] && grid.neighbours(i).any(|j| !inside[j]))
+        .map(|y| {
+            let row = |r: usize| &inside[r * w..(r + 1) * w];
+            let (up, own, down) = (
+                (y > 0).then(|| row(y - 1)),
+                row(y),
+                (y + 1 < h).then(|| row(y + 1)),
+            );
+            let mut out = Vec::new();
+            for x in 0..w {
+                if !own[x] {
+                    continue;
+                }
+                let cols = [grid.left(x), Some(x), grid.right(x)];
+                let outside = [up, Some(own), down]
+                    .into_iter()
+                    .flatten()
+                    .any(|r| cols.iter().flatten().any(|&c| !r[c]));
+                if outside {
+                    out.push((y * w + x) as u32); // a texture has at most 4096² texels
+                }
+            }
+            out
+        })
         .collect();
+    // In index order.
+    let mut frontier: Vec<u32> = rows.into_iter().flatten().collect();
+    let mut next = Vec::new();
     for _ in 0..rings {
         if frontier.is_empty() {
             break;
         }
-        let mut next = Vec::new();
+        next.clear();
         for &i in &frontier {
-            for j in grid.neighbours(i) {
-                if !done[j] {
-                    done[j] = true;
-                    colour[j] = colour[i];
-                    next.push(j);
+            let i = i as usize;
+            let (x, y) = (i % w, i / w);
+            let cols = [grid.left(x), Some(x), grid.right(x)];
+            let c = colour[i];
+            let mut visit = |r: usize, col: Option<usize>| {
+                if let Some(col) = col {
+                    let j = r * w + col;
+                    if !done[j] {
+                        done[j] = true;
+                        colour[j] = c;
+                        next.push(j as u32);
+                    }
+                }
+            };
+            if y > 0 {
+                for col in cols {
+                    visit(y - 1, col);
+                }
+            }
+            visit(y, cols[0]);
+            visit(y, cols[2]);
+            if y + 1 < grid.height {
+                for col in cols {
+                    visit(y + 1, col);
                 }
             }
         }
-        frontier = next;
+        std::mem::swap(&mut frontier, &mut next);
     }
 }
 
@@ -553,24 +573,6 @@ mod tests {
         let wrapped = Grid { wrap_x: true, ..G };
         let d = chamfer_distance(wrapped, &source);
         assert_eq!(d[3 * 16 + 15], 3.0);
-    }
-
-    #[test]
-    fn laplacian_collapse_reconstructs_one_view() {
-        let colour: Vec<[f32; 3]> = (0..G.len())
-            .map(|i| [(i % 7) as f32, (i % 5) as f32 * 0.5, (i / 16) as f32])
-            .collect();
-        for wrap_x in [false, true] {
-            let g = Grid { wrap_x, ..G };
-            let mut blend = BlendPyramid::new(g, 3);
-            blend.add(&colour, &vec![[1.0]; g.len()]);
-            let out = blend.collapse();
-            for (a, b) in out.iter().zip(&colour) {
-                for c in 0..3 {
-                    assert!((a[c] - b[c]).abs() < 1e-4, "{a:?} {b:?}");
-                }
-            }
-        }
     }
 
     #[test]

@@ -10,40 +10,55 @@
 //! 2. **Valid texels per view.** A texel is valid in view k when `p` projects inside the
 //!    photo minus `border_px`, faces the camera (`n·(C_k − p) > 0`) and passes the
 //!    z-buffer test against the whole deformed mesh (every part occludes, eyes and teeth
-//!    included) rendered from camera k: [`raster::Raster::is_visible`] with a tolerance of
-//!    0.005 × the head's largest extent plus its slope-scaled bias. The z-buffer ignores
-//!    the camera's radial distortion (the colour sample does not).
+//!    included) rendered from camera k at the photo's resolution: the rule of
+//!    [`raster::Raster::is_visible`] with a tolerance of 0.005 × the head's largest extent
+//!    plus its slope-scaled bias, precomputed per pixel ([`raster::VisibilityMap`]) from a
+//!    depth-only z-buffer ([`raster::rasterize_depth`]). The z-buffer ignores the camera's
+//!    radial distortion (the colour sample does not). Surface points and normals are
+//!    evaluated in `f32` from per-triangle affine maps of the texel coordinates.
 //! 3. **Weights.** `w_k = c_k^β · F_k`, with the positional certainty
 //!    `c_k = n·(C_k − p)/‖C_k − p‖` and the feather `F_k = smoothstep(0, d_f, dist_k)`,
 //!    where `dist_k` is the chamfer distance in texels to the nearest island texel that
 //!    is *not* valid in view k (silhouette, occlusion edge, image border). Gutter texels
-//!    are no boundary: a view's weight does not fade at UV seams.
+//!    are no boundary: a view's weight does not fade at UV seams. The distance is exact
+//!    below `d_f` (beyond it `F = 1` anyway): it is taken over bands of rows with a halo
+//!    of `d_f + 1` rows, in parallel.
 //! 4. **Gains.** With `gain_compensation`, one gain per view and channel is fitted on
 //!    the texels two views see (weight `min(w_k, w_l)`), see `gain.rs`; the median gain
-//!    is 1, so the majority of photos keeps its exposure.
+//!    is 1, so the majority of photos keeps its exposure. The overlaps are summed over a
+//!    lattice of at most 512 × 512 texels (every texel up to 512², every
+//!    `size/512`-th in x and y above), so larger textures sample no more photo pixels
+//!    for the gains than a 512² one.
 //! 5. **Multiband blend** (Burt & Adelson 1983, SPEC §6.3). Per view, the gained
-//!    samples form a texture `T_k`, push-pull filled where the view is not valid (no
-//!    dark halos); its Laplacian pyramid is blended with the Gaussian pyramid of the
-//!    normalised weight `W̃_k = w_k / Σ w`, band by band, and the pyramid collapsed.
-//!    Views are added one at a time to running numerator/denominator pyramids.
+//!    samples form a texture `T_k` on its valid texels (mask `M_k`); its Gaussian
+//!    pyramid is the normalised convolution `G_l = reduce^l(M_k T_k) / reduce^l(M_k)`,
+//!    defined wherever the view's weight reaches at that level (no filling, no dark
+//!    halos), and its Laplacian bands `G_l − expand(G_{l+1})` are blended with the
+//!    Gaussian pyramid of the normalised weight `W̃_k = w_k / Σ w`, band by band, and the
+//!    pyramid collapsed. Views are added one at a time to running numerator/denominator
+//!    pyramids; the finest level is kept on the island texels only.
 //! 6. **Holes and gutter.** Island texels with `Σ w < 1e-3` ([`HOLE_WEIGHT`]) are holes,
 //!    filled by push-pull from the seen texels, which also gives everything outside the
 //!    islands a smooth background; then the islands are dilated by `dilate` texels into
 //!    the gutter (each gutter texel repeats the island texel it grew from), so bilinear
 //!    and mip-mapped lookups at island edges stay on the island's colours.
 //!
-//! Memory (N² texels, K views, 4-byte floats), at the peak — adding a view to the
-//! blend: the texel map 12 B/texel, the surface point and normal behind every texel
-//! (computed once, 48 B), the feathers 2K B, `Σ w` 4 B, the provenance 2 B, the running
-//! numerator/denominator pyramids 16 × 4/3 ≈ 21 B, the view's texture and weight 17 B
-//! (one set of buffers reused for all views) and the pyramid step's temporaries about
-//! 10 B: ≈ (115 + 2K) B/texel. With 5 views that is about 130 MB at 1024², 520 MB at
-//! 2048² and 2.1 GB at 4096²; before that, while valid texels are found, the views'
-//! z-buffers (20 B per photo pixel) are held, several at once (views run in parallel).
-//! Never more than one view's pyramid exists at a time.
+//! Memory (N² texels, a share s of them in the islands, K views), at the peak — adding
+//! a view to the blend: per island texel the texel map 6 B, the certainties and
+//! feathers 4K B, `Σ w` 4 B, the finest level's running sums 16 B and the view's
+//! colour and weight 16 B; per texel the provenance 2 B; the coarser levels' running
+//! sums 16 × 1/3 ≈ 5.3 B and the view's coarser levels (premultiplied colour, mask,
+//! weight, normalised colour: 32 × 1/3 B) with the reduce's scratch (about 2.5 B):
+//! ≈ (42 + 4K)·s + 20 B per texel. With 5 views and s ≈ 0.8 (the default template)
+//! that is about 75 MB at 1024², 290 MB at 2048² and 1.2 GB at 4096²; the texture
+//! itself (12 B per texel) comes on top at the end, when the per-view buffers are
+//! gone. Before that, while valid texels are found, the views' depth-only z-buffers and
+//! visibility limits (8 B per pixel of the head's extent in the photo) are held, all
+//! views at once. Never more than one view's pyramid exists at a time.
 //!
-//! Work runs on the rayon thread pool: the views' visibility passes in parallel, and
-//! within every step rows (or fixed chunks of rows) of texels. Sums over texels are
+//! Work runs on the rayon thread pool: the views' z-buffers in parallel (each in
+//! parallel bands of rows), and within every step rows (or fixed chunks of rows) of
+//! texels. Sums over texels are
 //! taken per fixed chunk of rows and reduced in row order, so the result depends only on
 //! the input, never on the number of threads.
 
@@ -55,6 +70,7 @@ mod grid;
 use std::fmt;
 
 use nalgebra::Point3;
+use rayon::prelude::*;
 
 use crate::camera::Camera;
 use crate::mesh::{Mesh, MeshError};
@@ -469,7 +485,7 @@ fn check_views(views: &[ViewImage<'_>]) -> Result<(), TextureError> {
         }
         if v.image
             .pixels
-            .iter()
+            .par_iter()
             .any(|p| !p.iter().all(|c| c.is_finite()))
         {
             return Err(bad("the image holds non-finite pixel values".to_string()));
