@@ -78,6 +78,41 @@ fn benches(c: &mut Criterion) {
         );
     }
 
+    // Expressions on a fitted head: the six muscle expressions plus the 53 ICT shapes
+    // carried over (rig, local transforms, transfer), as `facefit expressions` does.
+    let fitted = facefit_core::deform::deform(
+        &t,
+        &weights,
+        "facefit48",
+        &displacements,
+        &facefit_core::deform::DeformConfig::default(),
+    )
+    .unwrap()
+    .positions;
+    let shapes = facefit_core::template::default_shapes(&t).unwrap();
+    let expression_set = shapes.set("expressions").unwrap();
+    c.bench_function("expressions/6_muscle_and_53_transferred_fitted_head", |b| {
+        b.iter(|| {
+            facefit_core::expressions::morph_targets(
+                &t,
+                &weights,
+                Some(expression_set),
+                black_box(&fitted),
+                &facefit_core::expressions::ExpressionOptions::default(),
+            )
+            .unwrap()
+        })
+    });
+    let mut with_targets = t.mesh.clone();
+    with_targets.morph_targets = facefit_core::expressions::morph_targets(
+        &t,
+        &weights,
+        Some(expression_set),
+        &fitted,
+        &facefit_core::expressions::ExpressionOptions::default(),
+    )
+    .unwrap();
+
     let regions = t.region_ids();
     let options = GlbOptions {
         regions: Some(&regions),
@@ -85,6 +120,9 @@ fn benches(c: &mut Criterion) {
     };
     c.bench_function("export/glb_template", |b| {
         b.iter(|| write_glb(black_box(&t.mesh), &options).unwrap())
+    });
+    c.bench_function("export/glb_template_59_morph_targets", |b| {
+        b.iter(|| write_glb(black_box(&with_targets), &options).unwrap())
     });
     let glb = write_glb(&t.mesh, &options).unwrap();
     c.bench_function("import/glb_template", |b| {

@@ -9,7 +9,8 @@ use std::process::ExitCode;
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 use facefit_core::error::ImportLimits;
-use facefit_core::gltf::{GlbOptions, LandmarkSet, write_glb};
+use facefit_core::expressions::{self, ExpressionOptions, ShapeNames};
+use facefit_core::gltf::{GlbOptions, LandmarkSet, MorphAnimation, write_glb};
 use facefit_core::template::{self, Template, ict};
 use facefit_core::{ase, deform, gltf, landmarks, obj};
 
@@ -44,6 +45,27 @@ enum Command {
         edit: PathBuf,
         #[arg(short, long)]
         output: PathBuf,
+    },
+    /// Add the six muscle-driven expressions and the transferred ARKit-style blendshapes
+    /// to a head as glTF morph targets.
+    Expressions {
+        /// `default` (the built-in template) or a GLB of a head on the default template's
+        /// mesh, as `facefit deform` writes it.
+        input: String,
+        #[arg(short, long)]
+        output: PathBuf,
+        /// Blendshape names: `template` (ICT: `mouthSmile_L`) or `arkit` (`mouthSmileLeft`).
+        #[arg(long, default_value = "template")]
+        names: String,
+        /// Leave out the six muscle expressions.
+        #[arg(long)]
+        no_muscles: bool,
+        /// Leave out the transferred blendshapes.
+        #[arg(long)]
+        no_blendshapes: bool,
+        /// Leave out the animation clip that cycles the six expressions.
+        #[arg(long)]
+        no_animation: bool,
     },
 }
 
@@ -137,6 +159,49 @@ fn execute(command: Command) -> anyhow::Result<()> {
             deformed.mesh.recompute_normals();
             write(&output, &template_glb(&deformed)?)
         }
+        Command::Expressions {
+            input,
+            output,
+            names,
+            no_muscles,
+            no_blendshapes,
+            no_animation,
+        } => {
+            let names = ShapeNames::from_name(&names).ok_or_else(|| {
+                BadInput(format!(
+                    "--names: unknown naming {names:?}; known: template, arkit"
+                ))
+            })?;
+            let options = ExpressionOptions {
+                muscles: !no_muscles,
+                blendshapes: !no_blendshapes,
+                names,
+            };
+            let (template, weights) =
+                deform::default_prepared().context("decoding the built-in template")?;
+            let positions = if input == template::DEFAULT_TEMPLATE_NAME {
+                template.mesh.positions.clone()
+            } else {
+                head_positions(template, Path::new(&input))?
+            };
+            let shapes = template::default_shapes(template).context("decoding the shapes")?;
+            let targets = expressions::morph_targets(
+                template,
+                weights,
+                shapes.set("expressions"),
+                &positions,
+                &options,
+            )
+            .map_err(|e| BadInput(format!("{input}: {e}")))?;
+            let mut head = template.clone();
+            head.mesh.positions = positions;
+            if input != template::DEFAULT_TEMPLATE_NAME {
+                head.mesh.recompute_normals();
+            }
+            head.mesh.morph_targets = targets;
+            let clip = (!no_animation && options.muscles).then(|| expression_cycle(&head.mesh));
+            write(&output, &head_glb(&head, clip.as_ref())?)
+        }
         Command::Landmarks { scheme } => {
             let s = landmarks::scheme(&scheme).ok_or_else(|| {
                 BadInput(format!(
@@ -165,8 +230,60 @@ fn check_template_name(name: &str) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The positions of a head GLB on the default template's mesh: same render vertices and
+/// triangles, in the same order (as `facefit deform` and `facefit expressions` write).
+fn head_positions(template: &Template, path: &Path) -> anyhow::Result<Vec<nalgebra::Point3<f64>>> {
+    let limits = ImportLimits::default();
+    let bytes = read_input(path, limits.max_bytes)?;
+    let imported = gltf::import_gltf(&bytes, &limits)
+        .map_err(|e| BadInput(format!("{}: {e}", path.display())))?;
+    let (mesh, expected) = (&imported.mesh, &template.mesh);
+    if mesh.vertex_count() != expected.vertex_count() || mesh.triangles != expected.triangles {
+        bail!(BadInput(format!(
+            "{}: not a head on the default template's mesh ({} vertices and {} triangles; \
+             the template has {} and {})",
+            path.display(),
+            mesh.vertex_count(),
+            mesh.triangles.len(),
+            expected.vertex_count(),
+            expected.triangles.len()
+        )));
+    }
+    let mut positions = expected.positions.clone();
+    for (v, &p) in expected.vertex_position.iter().enumerate() {
+        positions[p as usize] = mesh.vertex(v as u32);
+    }
+    Ok(positions)
+}
+
+/// A clip that cycles the six expressions: each rises from neutral to full over half a
+/// second, holds, and falls back, one after the other (the first six targets).
+fn expression_cycle(mesh: &facefit_core::Mesh) -> MorphAnimation {
+    let targets = mesh.morph_targets.len();
+    let (mut times, mut weights) = (vec![0.0f32], vec![0.0f32; targets]);
+    for e in 0..expressions::Expression::ALL.len() {
+        for (dt, w) in [(0.5f32, 1.0f32), (0.5, 1.0), (0.5, 0.0)] {
+            let t = times.last().copied().unwrap_or(0.0) + dt;
+            times.push(t);
+            let mut frame = vec![0.0f32; targets];
+            frame[e] = w;
+            weights.extend(frame);
+        }
+    }
+    MorphAnimation {
+        name: "expressions".into(),
+        times,
+        weights,
+    }
+}
+
 /// The GLB of a neutral template: its mesh, `_REGION`, and the landmarks of every scheme.
 pub fn template_glb(template: &Template) -> anyhow::Result<Vec<u8>> {
+    head_glb(template, None)
+}
+
+/// The GLB of a head on a template's mesh, with an optional morph-weights clip.
+fn head_glb(template: &Template, animation: Option<&MorphAnimation>) -> anyhow::Result<Vec<u8>> {
     let regions = template.region_ids();
     let sets: Vec<LandmarkSet> = template
         .schemes
@@ -185,6 +302,7 @@ pub fn template_glb(template: &Template) -> anyhow::Result<Vec<u8>> {
         regions: Some(&regions),
         landmarks: &sets,
         node_name: &template.name,
+        animation,
         ..GlbOptions::default()
     };
     write_glb(&template.mesh, &options).context("writing the GLB")

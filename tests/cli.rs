@@ -310,3 +310,162 @@ fn deform_moves_named_landmarks_and_writes_a_valid_glb() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("\"nose\""));
 }
+
+/// What three.js's GLTFLoader makes of `file` (tools/validate-gltf/three-load.mjs), or
+/// `None` where the tool is not installed (never in CI).
+fn three_load(file: &Path) -> Option<Value> {
+    let tool = root().join("tools/validate-gltf");
+    if !tool.join("node_modules/three").exists() {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI must run three.js: npm ci --prefix tools/validate-gltf"
+        );
+        eprintln!("skipping three.js: run `npm ci --prefix tools/validate-gltf`");
+        return None;
+    }
+    let out = Command::new("node")
+        .arg(tool.join("three-load.mjs"))
+        .arg(file)
+        .output()
+        .expect("node runs");
+    assert!(
+        out.status.success(),
+        "three.js could not load {}: {}",
+        file.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    Some(serde_json::from_slice(&out.stdout).expect("three-load prints JSON"))
+}
+
+#[test]
+fn expressions_adds_named_morph_targets_that_validate_and_load_in_three_js() {
+    let path = artifacts().join("expressions-default.glb");
+    let out = facefit(&["expressions", "default", "-o", path.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    validate(&path);
+    let size = std::fs::metadata(&path).unwrap().len();
+    eprintln!("expressions-default.glb: {size} bytes");
+    assert!(size < 10_000_000, "{size}");
+    if let Some(seen) = three_load(&path) {
+        let mesh = &seen["meshes"][0];
+        let names: Vec<&str> = mesh["morphTargets"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_str().unwrap())
+            .collect();
+        assert_eq!(names.len(), 6 + 53, "{names:?}");
+        for n in [
+            "happiness",
+            "sadness",
+            "anger",
+            "fear",
+            "surprise",
+            "disgust",
+        ] {
+            assert!(
+                names.contains(&n),
+                "{n} not in three's morphTargetDictionary"
+            );
+        }
+        for n in ["jawOpen", "mouthSmile_L", "eyeBlink_R"] {
+            assert!(
+                names.contains(&n),
+                "{n} not in three's morphTargetDictionary"
+            );
+        }
+        let clip = &seen["animations"][0];
+        assert_eq!(clip["name"], "expressions");
+        assert!(
+            (clip["duration"].as_f64().unwrap() - 9.0).abs() < 1e-6,
+            "{clip}"
+        );
+    }
+
+    // On a deformed head, with ARKit's exact names.
+    let dir = tempfile::tempdir().unwrap();
+    let edit = dir.path().join("edit.json");
+    std::fs::write(
+        &edit,
+        r#"{"template": "default", "scheme": "facefit48", "method": "regionwise",
+            "displacements": {"pronasale": [0.0, 0.0, 0.004], "menton": [0.0, -0.005, 0.0]}}"#,
+    )
+    .unwrap();
+    let head = dir.path().join("head.glb");
+    let out = facefit(&[
+        "deform",
+        edit.to_str().unwrap(),
+        "-o",
+        head.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let path = artifacts().join("expressions-deformed-arkit.glb");
+    let out = facefit(&[
+        "expressions",
+        head.to_str().unwrap(),
+        "-o",
+        path.to_str().unwrap(),
+        "--names",
+        "arkit",
+        "--no-animation",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    validate(&path);
+    if let Some(seen) = three_load(&path) {
+        let names = seen["meshes"][0]["morphTargets"].as_array().unwrap();
+        assert_eq!(names.len(), 6 + 51);
+        for n in [
+            "mouthSmileLeft",
+            "eyeBlinkRight",
+            "browInnerUp",
+            "cheekPuff",
+            "jawOpen",
+        ] {
+            assert!(names.iter().any(|v| v == n), "{n} missing");
+        }
+        assert!(seen["animations"].as_array().unwrap().is_empty());
+    }
+}
+
+#[test]
+fn expressions_rejects_heads_that_are_not_on_the_template_mesh() {
+    let out = facefit(&[
+        "expressions",
+        &data("gltf/kitchen_sink.glb"),
+        "-o",
+        "/dev/null",
+    ]);
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("not a head on the default template's mesh"),
+        "{err}"
+    );
+    let out = facefit(&[
+        "expressions",
+        "default",
+        "-o",
+        "/dev/null",
+        "--names",
+        "maya",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--names"));
+}

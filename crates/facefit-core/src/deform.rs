@@ -253,6 +253,30 @@ impl RegionWeights {
         w
     }
 
+    /// The soft weight of `region` at every template position, for `band` and `rest_band`
+    /// as fractions of face width (the weights the region-wise deformation blends with):
+    /// 1 deep inside the region, fading to 0 across its borders. `None` if these weights
+    /// were computed for a template with another position count.
+    pub fn region_weight(
+        &self,
+        template: &Template,
+        region: Region,
+        band: f64,
+        rest_band: f64,
+    ) -> Option<Vec<f64>> {
+        if self.on_skin.len() != template.mesh.positions.len() {
+            return None;
+        }
+        let b = band * self.face_width;
+        let b_rest = (rest_band * self.face_width).max(1e-6);
+        let r = region.id() as usize;
+        Some(
+            (0..self.on_skin.len())
+                .map(|p| self.at(template, p, b, b_rest)[r])
+                .collect(),
+        )
+    }
+
     /// The blend table of `binding`'s scheme for `band` (fraction of face width), built
     /// on first use and kept.
     fn blend(&self, template: &Template, binding: &SchemeBinding, bands: (f64, f64)) -> Arc<Blend> {

@@ -10,6 +10,7 @@ pub mod ase;
 pub mod camera;
 pub mod deform;
 pub mod error;
+pub mod expressions;
 pub mod gltf;
 pub mod landmarks;
 pub mod mesh;

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use facefit_core::gltf::{
-    ExportError, GlbOptions, LandmarkSet, REGION_ATTRIBUTE, TextureImage, write_glb,
+    ExportError, GlbOptions, LandmarkSet, MorphAnimation, REGION_ATTRIBUTE, TextureImage, write_glb,
 };
 use facefit_core::{Material, Mesh, MeshError, MorphTarget, Part};
 use gltf::accessor::{DataType, sparse::IndexType};
@@ -208,6 +208,7 @@ fn cube_glb(mesh: &Mesh, png: &[u8], landmarks: &[LandmarkSet]) -> Vec<u8> {
         regions: Some(&CUBE_REGIONS),
         textures: &textures,
         landmarks,
+        animation: None,
     };
     write_glb(mesh, &options).expect("the cube exports")
 }
@@ -614,6 +615,71 @@ fn morph_targets_are_sparse_when_most_deltas_are_zero() {
         "the seam twin of position 0 moves too"
     );
     assert_eq!(jaw[4], [0.0; 3]);
+}
+
+#[test]
+fn a_weights_clip_drives_the_morph_targets_and_bad_clips_are_refused() {
+    let mesh = cube();
+    let clip = MorphAnimation {
+        name: "cycle".into(),
+        times: vec![0.0, 0.5, 1.0],
+        weights: vec![0.0, 0.0, 0.0, 1.0, 0.5, 0.0, 0.0, 0.0, 1.0],
+    };
+    let options = GlbOptions {
+        animation: Some(&clip),
+        ..GlbOptions::default()
+    };
+    let glb = write_glb(&mesh, &options).unwrap();
+    let p = parse(&glb);
+    let animation = p.doc.animations().next().expect("one animation");
+    assert_eq!(animation.name(), Some("cycle"));
+    let channel = animation.channels().next().unwrap();
+    assert_eq!(
+        channel.target().property(),
+        gltf::animation::Property::MorphTargetWeights
+    );
+    assert_eq!(channel.target().node().index(), 0);
+    let sampler = channel.sampler();
+    assert_eq!(read::<f32, 1>(&p, &sampler.input()), [[0.0], [0.5], [1.0]]);
+    assert_eq!(sampler.input().min(), Some(json!([0.0])));
+    assert_eq!(sampler.input().max(), Some(json!([1.0])));
+    let output: Vec<f32> = read::<f32, 1>(&p, &sampler.output()).concat();
+    assert_eq!(output, clip.weights);
+
+    for (bad, why) in [
+        (
+            MorphAnimation {
+                weights: vec![0.0; 8],
+                ..clip.clone()
+            },
+            "8 weights for 3 keyframes × 3 targets",
+        ),
+        (
+            MorphAnimation {
+                times: vec![0.0, 0.5, 0.5],
+                ..clip.clone()
+            },
+            "times[2] does not increase",
+        ),
+        (
+            MorphAnimation {
+                times: vec![f32::NAN, 0.5, 1.0],
+                ..clip.clone()
+            },
+            "times[0] = NaN",
+        ),
+    ] {
+        let options = GlbOptions {
+            animation: Some(&bad),
+            ..GlbOptions::default()
+        };
+        match write_glb(&mesh, &options) {
+            Err(e @ ExportError::InvalidAnimation { .. }) => {
+                assert!(e.to_string().contains(why), "{e}")
+            }
+            other => panic!("{other:?}"),
+        }
+    }
 }
 
 #[test]
@@ -1063,6 +1129,21 @@ fn gltf_validator_reports_no_errors_or_warnings() {
         (
             "grid_u32",
             write_glb(&big_grid(), &GlbOptions::default()).unwrap(),
+        ),
+        (
+            "cube_animated",
+            write_glb(
+                &cube,
+                &GlbOptions {
+                    animation: Some(&MorphAnimation {
+                        name: "cycle".into(),
+                        times: vec![0.0, 0.5, 1.0],
+                        weights: vec![0.0, 0.0, 0.0, 1.0, 0.5, 0.0, 0.0, 0.0, 1.0],
+                    }),
+                    ..GlbOptions::default()
+                },
+            )
+            .unwrap(),
         ),
     ];
     let dir = artifact_dir();

@@ -74,6 +74,18 @@ pub struct GlbOptions<'a> {
     pub textures: &'a [(usize, TextureImage<'a>)],
     /// Landmark sets to record in `asset.extras`; at most one per scheme.
     pub landmarks: &'a [LandmarkSet<'a>],
+    /// A clip of the mesh's morph target weights, if any.
+    pub animation: Option<&'a MorphAnimation>,
+}
+
+/// An animation clip of the morph target weights: at `times[k]` (seconds, strictly
+/// increasing) the weights are `weights[k·T .. (k+1)·T]` for the mesh's `T` targets,
+/// linearly interpolated in between.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MorphAnimation {
+    pub name: String,
+    pub times: Vec<f32>,
+    pub weights: Vec<f32>,
 }
 
 impl Default for GlbOptions<'_> {
@@ -86,6 +98,7 @@ impl Default for GlbOptions<'_> {
             regions: None,
             textures: &[],
             landmarks: &[],
+            animation: None,
         }
     }
 }
@@ -98,6 +111,8 @@ pub enum ExportError {
     InvalidMesh(#[from] MeshError),
     #[error("the mesh has no triangles; a glTF mesh needs at least one non-empty primitive")]
     NoTriangles,
+    #[error("animation {name:?}: {reason}")]
+    InvalidAnimation { name: String, reason: String },
     #[error("position {index} does not fit in a 32-bit float")]
     PositionOutOfRange { index: usize },
     #[error("normal of render vertex {vertex} has zero length")]
@@ -193,6 +208,9 @@ pub fn write_glb(mesh: &Mesh, options: &GlbOptions) -> Result<Vec<u8>, ExportErr
     let textures = check_textures(mesh, options.textures)?;
     let target_names = check_target_names(mesh)?;
     let landmarks = landmarks_json(options.landmarks)?;
+    if let Some(clip) = options.animation {
+        check_animation(clip, mesh.morph_targets.len())?;
+    }
 
     let mut glb = Builder::default();
     let width = IndexWidth::for_vertex_count(mesh.vertex_count());
@@ -239,6 +257,9 @@ pub fn write_glb(mesh: &Mesh, options: &GlbOptions) -> Result<Vec<u8>, ExportErr
         name: Some(options.node_name.to_string()),
         ..Default::default()
     });
+    if let Some(clip) = options.animation {
+        glb.animation(clip, node);
+    }
     let scene = glb.root.push(json::Scene {
         extensions: None,
         extras: None,
@@ -314,6 +335,46 @@ fn check_textures<'a>(
         }
     }
     Ok(by_material)
+}
+
+/// Checks a weights clip against the mesh's `targets` morph targets.
+fn check_animation(clip: &MorphAnimation, targets: usize) -> Result<(), ExportError> {
+    let fail = |reason: String| {
+        Err(ExportError::InvalidAnimation {
+            name: clip.name.clone(),
+            reason,
+        })
+    };
+    if targets == 0 {
+        return fail("the mesh has no morph targets to animate".into());
+    }
+    if clip.times.is_empty() {
+        return fail("no keyframes".into());
+    }
+    if clip.weights.len() != clip.times.len() * targets {
+        return fail(format!(
+            "{} weights for {} keyframes × {targets} targets",
+            clip.weights.len(),
+            clip.times.len()
+        ));
+    }
+    if let Some(k) = clip
+        .times
+        .iter()
+        .position(|t| !(t.is_finite() && *t >= 0.0))
+    {
+        return fail(format!(
+            "times[{k}] = {} is not a non-negative time",
+            clip.times[k]
+        ));
+    }
+    if let Some(k) = clip.times.windows(2).position(|w| w[1] <= w[0]) {
+        return fail(format!("times[{}] does not increase", k + 1));
+    }
+    if let Some(k) = clip.weights.iter().position(|w| !w.is_finite()) {
+        return fail(format!("weights[{k}] is not finite"));
+    }
+    Ok(())
 }
 
 /// The morph target names, which three.js uses as dictionary keys and so must be unique.
@@ -615,6 +676,55 @@ impl Builder {
             min_max,
             Some(sparse),
         )
+    }
+
+    /// The weights clip driving `node`'s morph targets (checked by `check_animation`).
+    fn animation(&mut self, clip: &MorphAnimation, node: Index<json::Node>) {
+        use json::animation::{Channel, Interpolation, Property, Sampler, Target};
+        let times: Vec<[f32; 1]> = clip.times.iter().map(|&t| [t]).collect();
+        let weights: Vec<[f32; 1]> = clip.weights.iter().map(|&w| [w]).collect();
+        let (first, last) = (clip.times[0], clip.times[clip.times.len() - 1]);
+        let view = self.view(&f32_bytes(&times), None, None);
+        let input = self.accessor(
+            Some(view),
+            times.len(),
+            ComponentType::F32,
+            Type::Scalar,
+            Some((json!([f64::from(first)]), json!([f64::from(last)]))),
+            None,
+        );
+        let view = self.view(&f32_bytes(&weights), None, None);
+        let output = self.accessor(
+            Some(view),
+            weights.len(),
+            ComponentType::F32,
+            Type::Scalar,
+            None,
+            None,
+        );
+        self.root.push(json::Animation {
+            extensions: None,
+            extras: None,
+            channels: vec![Channel {
+                sampler: Index::new(0),
+                target: Target {
+                    extensions: None,
+                    extras: None,
+                    node,
+                    path: Checked::Valid(Property::MorphTargetWeights),
+                },
+                extensions: None,
+                extras: None,
+            }],
+            name: Some(clip.name.clone()),
+            samplers: vec![Sampler {
+                extensions: None,
+                extras: None,
+                input,
+                interpolation: Checked::Valid(Interpolation::Linear),
+                output,
+            }],
+        });
     }
 
     /// A triangle index accessor in its own `ELEMENT_ARRAY_BUFFER` view.
