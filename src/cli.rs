@@ -46,6 +46,36 @@ enum Command {
         #[arg(short, long)]
         output: PathBuf,
     },
+    /// Fit a head to photos: `REQUEST.json` names the photos (paths relative to it) and
+    /// their landmarks; writes DIR/head.glb, DIR/texture.png (or .jpg), DIR/report.json.
+    Fit {
+        request: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Print the report as JSON on stdout instead of progress on stderr.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write a generated sample subject (five rendered photos, `request.json` for `fit`,
+    /// and the ground truth) into DIR.
+    SampleSubject {
+        #[arg(long)]
+        out: PathBuf,
+        /// ICT identity shape (0–99).
+        #[arg(long, default_value_t = 0)]
+        identity: usize,
+        /// Multiplier of the identity shape.
+        #[arg(long, default_value_t = 1.0)]
+        gain: f64,
+        /// `ibug68` or `facefit48`.
+        #[arg(long, default_value = "ibug68")]
+        scheme: String,
+        /// Landmark noise, pixels (standard deviation per axis).
+        #[arg(long, default_value_t = 1.0)]
+        noise_px: f64,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// Add the six muscle-driven expressions and the transferred ARKit-style blendshapes
     /// to a head as glTF morph targets.
     Expressions {
@@ -95,7 +125,7 @@ enum TemplateCommand {
 /// An error caused by the user's input rather than by facefit.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
-struct BadInput(String);
+pub(crate) struct BadInput(pub(crate) String);
 
 pub fn run() -> ExitCode {
     let cli = Cli::parse();
@@ -158,6 +188,25 @@ fn execute(command: Command) -> anyhow::Result<()> {
             deformed.mesh.positions = result.positions;
             deformed.mesh.recompute_normals();
             write(&output, &template_glb(&deformed)?)
+        }
+        Command::Fit { request, out, json } => crate::fit::command(&request, &out, json),
+        Command::SampleSubject {
+            out,
+            identity,
+            gain,
+            scheme,
+            noise_px,
+            seed,
+        } => {
+            let spec = facefit_core::synth::SubjectSpec {
+                identity,
+                gain,
+                scheme,
+                noise_px,
+                seed,
+                ..facefit_core::synth::SubjectSpec::default()
+            };
+            crate::sample::write_sample(&out, &spec)
         }
         Command::Expressions {
             input,
@@ -379,7 +428,7 @@ fn build_ict(source: &Path, shapes: &Path, out: &Path) -> anyhow::Result<()> {
 
 /// Reads a user-supplied input file, refusing anything that is not a regular file or is
 /// larger than `max_bytes` before reading it.
-fn read_input(path: &Path, max_bytes: u64) -> anyhow::Result<Vec<u8>> {
+pub(crate) fn read_input(path: &Path, max_bytes: u64) -> anyhow::Result<Vec<u8>> {
     use std::io::Read;
     let bad = |what: String| BadInput(format!("{}: {what}", path.display()));
     let file = std::fs::File::open(path).map_err(|e| bad(format!("cannot open: {e}")))?;
@@ -418,6 +467,6 @@ fn print_json(value: &impl serde::Serialize) -> anyhow::Result<()> {
     }
 }
 
-fn write(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+pub(crate) fn write(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     std::fs::write(path, bytes).with_context(|| format!("writing {}", path.display()))
 }

@@ -3,6 +3,8 @@
 
 mod cli;
 mod dto;
+mod fit;
+mod sample;
 
 use std::process::ExitCode;
 

@@ -1,6 +1,7 @@
 //! Black-box tests of the `facefit` binary: the template GLB (validated by the Khronos
 //! glTF-Validator), `inspect` on real ASE/OBJ/GLB files, and `landmarks`.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -468,4 +469,170 @@ fn expressions_rejects_heads_that_are_not_on_the_template_mesh() {
     ]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("--names"));
+}
+
+/// The shipped sample subject's request, with photo paths made absolute and a small
+/// texture so the fit runs in seconds in a debug build; written into `dir`.
+fn sample_request(dir: &Path, edit: impl FnOnce(&mut Value)) -> PathBuf {
+    let sample = root().join("api/examples/sample-subject");
+    let mut request: Value =
+        serde_json::from_slice(&std::fs::read(sample.join("request.json")).unwrap()).unwrap();
+    for v in request["views"].as_array_mut().unwrap() {
+        let photo = sample.join(v["photo"].as_str().unwrap());
+        v["photo"] = Value::from(photo.to_str().unwrap());
+    }
+    request["options"] = serde_json::json!({ "texture_size": 512, "texture_format": "jpeg" });
+    edit(&mut request);
+    let path = dir.join("request.json");
+    std::fs::write(&path, serde_json::to_vec(&request).unwrap()).unwrap();
+    path
+}
+
+#[test]
+fn fit_of_the_sample_subject_writes_a_valid_head_and_an_accurate_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let request = sample_request(dir.path(), |_| {});
+    let out = dir.path().join("out");
+    let run = facefit(&[
+        "fit",
+        request.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    let report = json(&run);
+    for file in ["head.glb", "texture.jpg", "report.json"] {
+        assert!(out.join(file).is_file(), "{file} missing");
+    }
+    let written: Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(written, report, "--json prints the report it writes");
+
+    // Cameras: five, OpenCV axes, close to the truth the sample was rendered with.
+    let truth: Value = serde_json::from_slice(
+        &std::fs::read(root().join("api/examples/sample-subject/truth.json")).unwrap(),
+    )
+    .unwrap();
+    let cameras = report["cameras"].as_array().unwrap();
+    assert_eq!(cameras.len(), 5);
+    for c in cameras {
+        let rms = c["reprojection_rms_px"].as_f64().unwrap();
+        assert!(rms < 2.0, "{c}");
+        let r: Vec<f64> = c["rotation"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let m = nalgebra::Matrix3::from_row_slice(&r);
+        assert!((m * m.transpose() - nalgebra::Matrix3::identity()).norm() < 1e-9);
+        assert!(
+            c["translation"][2].as_f64().unwrap() > 0.3,
+            "the head is in front: {c}"
+        );
+    }
+    // 3D landmarks against the truth, after the best similarity.
+    let points = |v: &Value| -> BTreeMap<String, nalgebra::Point3<f64>> {
+        v.as_object()
+            .unwrap()
+            .iter()
+            .map(|(k, p)| {
+                let p: Vec<f64> = p
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap())
+                    .collect();
+                (k.clone(), nalgebra::Point3::new(p[0], p[1], p[2]))
+            })
+            .collect()
+    };
+    let (got, want) = (
+        points(&report["landmarks_3d"]),
+        points(&truth["landmarks_3d"]),
+    );
+    let names: Vec<&String> = want.keys().filter(|k| got.contains_key(*k)).collect();
+    assert_eq!(names.len(), 68);
+    let a: Vec<_> = names.iter().map(|k| got[*k]).collect();
+    let b: Vec<_> = names.iter().map(|k| want[*k]).collect();
+    let s = facefit_core::multiview::Similarity::fit(&a, &b).unwrap();
+    let rms = (a
+        .iter()
+        .zip(&b)
+        .map(|(p, q)| (s.apply(p) - q).norm_squared())
+        .sum::<f64>()
+        / a.len() as f64)
+        .sqrt();
+    eprintln!(
+        "sample subject: 3D landmarks {:.2} mm RMS; timings {}",
+        rms * 1e3,
+        report["timings_s"]
+    );
+    assert!(rms < 1.5e-3, "{rms}");
+    assert_eq!(report["morph_targets"].as_array().unwrap().len(), 6 + 53);
+    assert_eq!(report["deformation"]["method"], "regionwise");
+    assert!(report["deformation"]["levels"].as_array().unwrap().len() >= 2);
+    let shares: f64 = report["texture"]["view_share"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_f64().unwrap())
+        .sum();
+    assert!((shares - 1.0).abs() < 1e-6);
+    assert_eq!(report["metadata"]["generator"], "facefit sample-subject");
+
+    let glb = artifacts().join("fit-sample-subject.glb");
+    std::fs::copy(out.join("head.glb"), &glb).unwrap();
+    validate(&glb);
+    if let Some(seen) = three_load(&glb) {
+        assert_eq!(
+            seen["meshes"][0]["morphTargets"].as_array().unwrap().len(),
+            59
+        );
+    }
+}
+
+#[test]
+fn fit_names_the_field_at_fault_and_exits_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    type Edit = Box<dyn FnOnce(&mut Value)>;
+    let cases: Vec<(Edit, &str)> = vec![
+        (
+            Box::new(|r: &mut Value| r["bogus"] = Value::from(1)),
+            "unknown field `bogus`",
+        ),
+        (
+            Box::new(|r: &mut Value| r["options"]["texture_size"] = Value::from(1000)),
+            "options.texture_size",
+        ),
+        (
+            Box::new(|r: &mut Value| r["views"][1]["name"] = Value::from("left_60")),
+            "views[1].name",
+        ),
+        (
+            Box::new(|r: &mut Value| r["views"][2]["photo"] = Value::from("/nonexistent.jpg")),
+            "views[2].photo",
+        ),
+        (
+            Box::new(|r: &mut Value| r["views"][0]["name"] = Value::from("left_45")),
+            "given twice",
+        ),
+        (
+            Box::new(|r: &mut Value| r["scheme"] = Value::from("dlib5")),
+            "scheme",
+        ),
+    ];
+    for (edit, needle) in cases {
+        let request = sample_request(dir.path(), edit);
+        let run = facefit(&[
+            "fit",
+            request.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert_eq!(run.status.code(), Some(2), "{needle}: {err}");
+        assert!(err.contains(needle), "expected {needle:?} in: {err}");
+    }
 }

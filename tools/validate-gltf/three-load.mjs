@@ -17,10 +17,12 @@ if (!file) {
 // GLTFLoader decodes embedded images through the DOM; without one, make texture loads
 // fail quietly (three logs and carries on) rather than print a warning per image.
 globalThis.self ??= globalThis;
-const warn = console.warn;
-console.warn = (...args) => {
-  if (!String(args[0]).includes("Couldn't load texture")) warn(...args);
-};
+for (const level of ["warn", "error"]) {
+  const log = console[level];
+  console[level] = (...args) => {
+    if (!String(args[0]).includes("Couldn't load texture")) log(...args);
+  };
+}
 
 const bytes = await readFile(file);
 const buffer = bytes.buffer.slice(bytes.byteOffset, bytes.byteOffset + bytes.byteLength);

@@ -11,6 +11,7 @@ pub mod camera;
 pub mod deform;
 pub mod error;
 pub mod expressions;
+pub mod fit;
 pub mod gltf;
 pub mod landmarks;
 pub mod mesh;
@@ -20,6 +21,7 @@ pub mod photo;
 pub mod raster;
 pub mod rbf;
 pub mod regions;
+pub mod synth;
 pub mod template;
 pub mod texture;
 

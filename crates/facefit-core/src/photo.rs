@@ -527,6 +527,32 @@ pub fn encode_png(image: &LinearRgb) -> Vec<u8> {
     out
 }
 
+/// Encodes as a baseline sRGB JPEG of `quality` (1–100, clamped) with no metadata
+/// segments (no EXIF, no ICC).
+///
+/// # Panics
+/// As [`encode_png`].
+pub fn encode_jpeg(image: &LinearRgb, quality: u8) -> Vec<u8> {
+    assert_eq!(
+        image.pixels.len(),
+        image.width as usize * image.height as usize,
+        "a {}×{} image has {} pixels",
+        image.width,
+        image.height,
+        image.width as usize * image.height as usize
+    );
+    let mut out = Vec::new();
+    JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100))
+        .write_image(
+            &image.to_srgb8(),
+            image.width,
+            image.height,
+            ExtendedColorType::Rgb8,
+        )
+        .expect("a non-empty RGB8 image always encodes as JPEG");
+    out
+}
+
 /// A sanitised copy of an uploaded photo, re-encoded from its decoded, upright pixels so
 /// that no EXIF (GPS, camera serial, time), XMP, IPTC or ICC data survives. A JPEG stays a
 /// JPEG (quality 92, so a copy of a copy slowly loses detail); a PNG stays a lossless PNG

@@ -214,8 +214,8 @@ mod tests {
         ];
         let mut out = vec![Vector3::zeros(); ps.len()];
         m.add_field(&ps, &[1.0; 4], 1.0, &mut out);
-        // At D = 0.05: R = cos²((0.05 − 0.04)/0.03 · 90°) = 0.25, A = 1.
-        let expected = MAX_SHORTENING * 0.05 * 0.25;
+        // At D = 0.05: R = cos²((0.05 − 0.04)/0.03 · 90°) = cos²(30°) = 0.75, A = 1.
+        let expected = MAX_SHORTENING * 0.05 * 0.75;
         assert!((out[0] - Vector3::new(0.0, -expected, 0.0)).norm() < 1e-12);
         assert!(out[1..].iter().all(|d| d.norm() == 0.0), "{out:?}");
     }

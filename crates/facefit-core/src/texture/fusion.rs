@@ -163,6 +163,7 @@ struct ViewGeometry<'a> {
     k1: f32,
     border: f32,
     beta: f32,
+    min_certainty: f32,
 }
 
 /// Where a texel's point lies in a view.
@@ -353,6 +354,7 @@ impl<'a> Fusion<'a> {
                     k1: v.camera.k1 as f32,
                     border: config.border_px as f32,
                     beta: config.beta,
+                    min_certainty: config.min_certainty,
                 }
             })
             .collect();
@@ -461,6 +463,9 @@ impl<'a> Fusion<'a> {
                             let Some(look) = geo.look(p, n) else {
                                 continue;
                             };
+                            if look.certainty < geo.min_certainty {
+                                continue;
+                            }
                             let (vis, footprint) = &per_view[k];
                             let [rx, ry] = look.raster_pixel;
                             if vis.is_visible(rx, ry, look.depth) {

@@ -122,6 +122,11 @@ pub struct TextureConfig {
     pub size: u32,
     /// Exponent β of the positional certainty `max(0, n·view direction)^β` (default 2).
     pub beta: f32,
+    /// Smallest positional certainty `n·view direction` a view may paint with (default
+    /// 0.25, about 75° off the surface normal). Grazing samples are foreshortened, and
+    /// near a silhouette any error in the fitted surface or the camera moves them onto
+    /// the background; texels no view sees better are filled from their neighbours.
+    pub min_certainty: f32,
     /// Feather width `d_f`, texels (default 16): a view's weight ramps from 0 at the
     /// boundary of its valid texels to full strength this far inside.
     pub feather_texels: f32,
@@ -150,6 +155,7 @@ impl TextureConfig {
         TextureConfig {
             size,
             beta: 2.0,
+            min_certainty: 0.25,
             feather_texels: 16.0,
             border_px: 2.0,
             gain_compensation: true,
@@ -170,11 +176,15 @@ impl TextureConfig {
             .unwrap_or_else(|| 1u32.checked_shl(self.bands()).unwrap_or(u32::MAX))
     }
 
-    fn check(&self) -> Result<(), TextureError> {
+    /// Checks the size, bands, dilation and weights, naming what is wrong.
+    pub fn check(&self) -> Result<(), TextureError> {
         if !(self.size.is_power_of_two() && (MIN_SIZE..=MAX_SIZE).contains(&self.size)) {
             return Err(TextureError::BadSize { size: self.size });
         }
         let bad = |what: &'static str| Err(TextureError::BadConfig(what));
+        if !(self.min_certainty.is_finite() && (0.0..1.0).contains(&self.min_certainty)) {
+            return bad("min_certainty must be in 0..1");
+        }
         if !(self.beta.is_finite() && (0.0..=64.0).contains(&self.beta)) {
             return bad("beta must be finite and in 0..=64");
         }

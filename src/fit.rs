@@ -1,0 +1,417 @@
+//! `facefit fit REQUEST.json --out DIR`: reads the request and its photos, runs the fit
+//! (facefit_core::fit) and writes `head.glb`, `texture.png` (or `.jpg`) and
+//! `report.json`.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use facefit_core::deform::Method;
+use facefit_core::expressions::{ExpressionOptions, ShapeNames};
+use facefit_core::fit::{self, Fit, FitOptions, FitView};
+use facefit_core::gltf::TextureImage;
+use facefit_core::landmarks::View;
+use facefit_core::photo::{self, Photo, PhotoLimits};
+use facefit_core::texture::{TextureConfig, UvMode};
+use nalgebra::Point2;
+
+use crate::cli::{BadInput, read_input, write};
+use crate::dto::{self, FitReport, FitRequest};
+
+/// Largest request document accepted.
+pub const REQUEST_MAX_BYTES: u64 = 4 << 20;
+
+/// The request's options, checked and turned into the core's.
+pub struct Options {
+    pub fit: FitOptions,
+    /// `png` or `jpeg`.
+    pub texture_format: &'static str,
+}
+
+/// Checks a request's options; each error names the field.
+pub fn options(request: &FitRequest) -> Result<Options, BadInput> {
+    let o = &request.options;
+    let method = Method::from_name(&o.method).ok_or_else(|| {
+        BadInput(format!(
+            "options.method: unknown method {:?}; known: regionwise, multilevel, global",
+            o.method
+        ))
+    })?;
+    let texture_format = match o.texture_format.as_str() {
+        "png" => "png",
+        "jpeg" | "jpg" => "jpeg",
+        other => {
+            return Err(BadInput(format!(
+                "options.texture_format: {other:?}; known: png, jpeg"
+            )));
+        }
+    };
+    let uv = match o.uv_mode.as_str() {
+        "template" => UvMode::Template,
+        "cylindrical" => UvMode::Cylindrical,
+        other => {
+            return Err(BadInput(format!(
+                "options.uv_mode: {other:?}; known: template, cylindrical"
+            )));
+        }
+    };
+    let texture = TextureConfig {
+        uv,
+        ..TextureConfig::with_size(o.texture_size)
+    };
+    texture
+        .check()
+        .map_err(|e| BadInput(format!("options.texture_size: {e}")))?;
+    let names = ShapeNames::from_name(&o.blendshape_names).ok_or_else(|| {
+        BadInput(format!(
+            "options.blendshape_names: {:?}; known: template, arkit",
+            o.blendshape_names
+        ))
+    })?;
+    Ok(Options {
+        fit: FitOptions {
+            method,
+            texture,
+            expressions: ExpressionOptions {
+                muscles: o.expressions,
+                blendshapes: o.blendshapes,
+                names,
+            },
+            animation: o.animation,
+        },
+        texture_format,
+    })
+}
+
+/// One view of a request, checked, with its decoded photo.
+pub struct InputView {
+    pub view: View,
+    pub photo: Photo,
+    pub landmarks: Vec<(String, Point2<f64>)>,
+    pub focal_px: Option<f64>,
+    pub yaw_deg: Option<f64>,
+}
+
+/// A request's views with their decoded photos.
+pub struct Input {
+    pub views: Vec<InputView>,
+}
+
+/// Checks the request's views and decodes their photos; `photo(view index, reference)`
+/// returns the photo's bytes. Every error names the view (`views[i]`) and field.
+pub fn input(
+    request: &FitRequest,
+    mut photo_bytes: impl FnMut(usize, &str) -> anyhow::Result<Vec<u8>>,
+) -> anyhow::Result<Input> {
+    if request.template != facefit_core::template::DEFAULT_TEMPLATE_NAME {
+        bail!(BadInput(format!(
+            "template: unknown template {:?}; known: default",
+            request.template
+        )));
+    }
+    if facefit_core::landmarks::scheme(&request.scheme).is_none() {
+        bail!(BadInput(format!(
+            "scheme: unknown landmark scheme {:?}; known: {}",
+            request.scheme,
+            facefit_core::landmarks::SCHEMES.join(", ")
+        )));
+    }
+    if request.views.is_empty() || request.views.len() > View::ALL.len() {
+        bail!(BadInput(format!(
+            "views: {} views given; one to five are accepted",
+            request.views.len()
+        )));
+    }
+    let limits = PhotoLimits::default();
+    let mut views: Vec<InputView> = Vec::with_capacity(request.views.len());
+    for (i, v) in request.views.iter().enumerate() {
+        let at = |field: &str| format!("views[{i}].{field}");
+        let view = View::from_name(&v.name).ok_or_else(|| {
+            BadInput(format!(
+                "{}: unknown view {:?}; known: front, left_45, right_45, left_profile, right_profile",
+                at("name"),
+                v.name
+            ))
+        })?;
+        if views.iter().any(|w| w.view == view) {
+            bail!(BadInput(format!(
+                "{}: view {:?} given twice",
+                at("name"),
+                v.name
+            )));
+        }
+        let bytes = photo_bytes(i, &v.photo)?;
+        let decoded = photo::decode(&bytes, &limits)
+            .map_err(|e| BadInput(format!("{} ({}): {e}", at("photo"), v.photo)))?;
+        let landmarks: Vec<(String, Point2<f64>)> = v
+            .landmarks
+            .iter()
+            .map(|(name, &[x, y])| (name.clone(), Point2::new(x, y)))
+            .collect();
+        let focal = v.focal_px.or_else(|| {
+            decoded
+                .metadata
+                .focal_px(decoded.image.width, decoded.image.height)
+        });
+        views.push(InputView {
+            view,
+            photo: decoded,
+            landmarks,
+            focal_px: focal,
+            yaw_deg: v.yaw_deg,
+        });
+    }
+    Ok(Input { views })
+}
+
+/// What a fit wrote.
+pub struct Written {
+    pub report: FitReport,
+}
+
+/// Runs the fit of `request` on `input` and writes its files into `out`. Progress lines
+/// go to `progress`.
+pub fn run(
+    request: &FitRequest,
+    input: &Input,
+    options: &Options,
+    out: &Path,
+    decode_s: f64,
+    mut progress: impl FnMut(&str, f64),
+) -> anyhow::Result<Written> {
+    let started = Instant::now();
+    let views: Vec<FitView> = input
+        .views
+        .iter()
+        .map(|v| FitView {
+            view: v.view,
+            photo: &v.photo.image,
+            landmarks: &v.landmarks,
+            focal_px: v.focal_px,
+            yaw_hint_deg: v.yaw_deg,
+        })
+        .collect();
+    let result = fit::fit(&request.scheme, &views, &options.fit, |stage, fraction| {
+        progress(stage.name(), fraction);
+        true
+    });
+    let fitted = match result {
+        Ok(Some(f)) => f,
+        Ok(None) => bail!("the fit was cancelled"),
+        Err(e) if e.is_input_error() => bail!(BadInput(e.to_string())),
+        Err(e) => return Err(e).context("fitting"),
+    };
+
+    let glb_start = Instant::now();
+    let (texture, mime, ext) = match options.texture_format {
+        "jpeg" => (
+            photo::encode_jpeg(&fitted.texture.texture, 90),
+            "image/jpeg",
+            "jpg",
+        ),
+        _ => (
+            photo::encode_png(&fitted.texture.texture),
+            "image/png",
+            "png",
+        ),
+    };
+    let glb = fitted
+        .glb(
+            TextureImage {
+                mime_type: mime,
+                bytes: &texture,
+            },
+            options.fit.animation,
+        )
+        .context("writing the GLB")?;
+    let glb_s = glb_start.elapsed().as_secs_f64();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    write(&out.join("head.glb"), &glb)?;
+    write(&out.join(format!("texture.{ext}")), &texture)?;
+
+    let mut timings: BTreeMap<String, f64> = fitted
+        .timings
+        .iter()
+        .map(|(s, t)| (s.name().to_string(), *t))
+        .collect();
+    timings.insert("decode".into(), decode_s);
+    timings.insert("glb".into(), glb_s);
+    timings.insert("total".into(), decode_s + started.elapsed().as_secs_f64());
+    let report = report(request, options, &fitted, timings);
+    let json = serde_json::to_vec_pretty(&report).context("serialising the report")?;
+    write(&out.join("report.json"), &json)?;
+    Ok(Written { report })
+}
+
+/// The report of a finished fit.
+fn report(
+    request: &FitRequest,
+    options: &Options,
+    fitted: &Fit,
+    timings_s: BTreeMap<String, f64>,
+) -> FitReport {
+    let binding = fitted
+        .head
+        .scheme(&fitted.scheme)
+        .expect("the fit checked the scheme");
+    let name = |i: usize| binding.scheme.landmarks[i].name.to_string();
+    let r = &fitted.reconstruction;
+    let cameras = r
+        .views
+        .iter()
+        .map(|v| {
+            let m = v.camera.rotation.matrix();
+            dto::ReportCamera {
+                view: v.view.name().to_string(),
+                focal_px: v.camera.focal_px,
+                rotation: std::array::from_fn(|k| m[(k / 3, k % 3)]),
+                translation: v.camera.translation.into(),
+                reprojection_rms_px: v.rms_px,
+            }
+        })
+        .collect();
+    let residuals_px = r
+        .views
+        .iter()
+        .map(|v| {
+            let per: BTreeMap<String, f64> =
+                v.residuals.iter().map(|&(i, e)| (name(i), e)).collect();
+            (v.view.name().to_string(), per)
+        })
+        .collect();
+    let outliers = r
+        .views
+        .iter()
+        .flat_map(|v| {
+            v.outliers.iter().map(move |&(i, e)| dto::ReportOutlier {
+                view: v.view.name().to_string(),
+                landmark: binding.scheme.landmarks[i].name.to_string(),
+                error_px: e,
+            })
+        })
+        .collect();
+    let mut warnings: Vec<String> = r.warnings.iter().map(ToString::to_string).collect();
+    warnings.extend(fitted.texture.warnings.iter().map(ToString::to_string));
+    let landmarks_3d = r
+        .points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| (name(i), [p.x, p.y, p.z]))
+        .collect();
+    let levels = fitted.deformation.levels.as_ref().map(|l| {
+        l.levels
+            .iter()
+            .map(|lv| lv.iter().map(|&i| name(i)).collect())
+            .collect()
+    });
+    let provenance = &fitted.texture.provenance;
+    FitReport {
+        facefit_version: env!("CARGO_PKG_VERSION"),
+        template: request.template.clone(),
+        scheme: fitted.scheme.clone(),
+        cameras,
+        residuals_px,
+        outliers,
+        warnings,
+        landmarks_3d,
+        deformation: dto::ReportDeformation {
+            method: options.fit.method.name(),
+            levels,
+            max_residual_m: fitted
+                .deformation
+                .residuals
+                .iter()
+                .copied()
+                .fold(0.0, f64::max),
+        },
+        texture: dto::ReportTexture {
+            size: options.fit.texture.size,
+            format: options.texture_format.to_string(),
+            uv_mode: request.options.uv_mode.clone(),
+            view_share: provenance
+                .views
+                .iter()
+                .map(|v| (v.name.clone(), v.share))
+                .collect(),
+            filled_share: provenance.filled_share,
+            warnings: fitted
+                .texture
+                .warnings
+                .iter()
+                .map(ToString::to_string)
+                .collect(),
+        },
+        morph_targets: fitted
+            .head
+            .mesh
+            .morph_targets
+            .iter()
+            .map(|t| t.name.clone())
+            .collect(),
+        timings_s,
+        peak_memory_bytes: peak_memory(),
+        metadata: request.metadata.clone(),
+    }
+}
+
+/// The process's peak resident set (VmHWM), bytes, where /proc says.
+fn peak_memory() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// `facefit fit REQUEST.json --out DIR`.
+pub fn command(request_path: &Path, out: &Path, json: bool) -> anyhow::Result<()> {
+    let bytes = read_input(request_path, REQUEST_MAX_BYTES)?;
+    let request: FitRequest = serde_json::from_slice(&bytes)
+        .map_err(|e| BadInput(format!("{}: {e}", request_path.display())))?;
+    let options =
+        options(&request).map_err(|e| BadInput(format!("{}: {}", request_path.display(), e.0)))?;
+    let base = request_path.parent().unwrap_or(Path::new("."));
+    let decode = Instant::now();
+    let limits = PhotoLimits::default();
+    let input = input(&request, |i, reference| {
+        let path = base.join(reference);
+        read_input(&path, limits.max_bytes as u64).with_context(|| format!("views[{i}].photo"))
+    })?;
+    let decode_s = decode.elapsed().as_secs_f64();
+    let quiet = json;
+    let written = run(
+        &request,
+        &input,
+        &options,
+        out,
+        decode_s,
+        |stage, fraction| {
+            if !quiet && fraction >= 1.0 {
+                eprintln!("facefit: {stage} done");
+            }
+        },
+    )?;
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(&written.report).context("serialising the report")?
+        );
+    } else {
+        eprintln!(
+            "facefit: wrote {} (head.glb, texture.{}, report.json) in {:.2} s",
+            out.display(),
+            if options.texture_format == "jpeg" {
+                "jpg"
+            } else {
+                "png"
+            },
+            written
+                .report
+                .timings_s
+                .get("total")
+                .copied()
+                .unwrap_or(0.0)
+        );
+    }
+    Ok(())
+}
