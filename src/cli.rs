@@ -248,7 +248,8 @@ fn execute(command: Command) -> anyhow::Result<()> {
                 head.mesh.recompute_normals();
             }
             head.mesh.morph_targets = targets;
-            let clip = (!no_animation && options.muscles).then(|| expression_cycle(&head.mesh));
+            let clip = (!no_animation && options.muscles)
+                .then(|| expressions::expression_cycle(&head.mesh));
             write(&output, &head_glb(&head, clip.as_ref())?)
         }
         Command::Landmarks { scheme } => {
@@ -303,27 +304,6 @@ fn head_positions(template: &Template, path: &Path) -> anyhow::Result<Vec<nalgeb
         positions[p as usize] = mesh.vertex(v as u32);
     }
     Ok(positions)
-}
-
-/// A clip that cycles the six expressions: each rises from neutral to full over half a
-/// second, holds, and falls back, one after the other (the first six targets).
-fn expression_cycle(mesh: &facefit_core::Mesh) -> MorphAnimation {
-    let targets = mesh.morph_targets.len();
-    let (mut times, mut weights) = (vec![0.0f32], vec![0.0f32; targets]);
-    for e in 0..expressions::Expression::ALL.len() {
-        for (dt, w) in [(0.5f32, 1.0f32), (0.5, 1.0), (0.5, 0.0)] {
-            let t = times.last().copied().unwrap_or(0.0) + dt;
-            times.push(t);
-            let mut frame = vec![0.0f32; targets];
-            frame[e] = w;
-            weights.extend(frame);
-        }
-    }
-    MorphAnimation {
-        name: "expressions".into(),
-        times,
-        weights,
-    }
 }
 
 /// The GLB of a neutral template: its mesh, `_REGION`, and the landmarks of every scheme.

@@ -23,7 +23,7 @@ use nalgebra::{Point2, Vector3};
 use crate::camera::Camera;
 use crate::deform::{self, DeformConfig, DeformError, Deformation, Method};
 use crate::expressions::{self, ExpressionError, ExpressionOptions};
-use crate::gltf::{ExportError, GlbOptions, LandmarkSet, MorphAnimation, TextureImage, write_glb};
+use crate::gltf::{ExportError, GlbOptions, LandmarkSet, TextureImage, write_glb};
 use crate::landmarks::View;
 use crate::multiview::{
     self, Reconstruction, ShapeModel, SolveConfig, SolveError, ViewObservations,
@@ -296,7 +296,8 @@ impl Fit {
             .filter(|(_, m)| m.name == "skin")
             .map(|(i, _)| (i, texture))
             .collect();
-        let clip = (animation && expressions_present(head)).then(|| expression_cycle(head));
+        let clip = (animation && expressions::has_expressions(&head.mesh))
+            .then(|| expressions::expression_cycle(&head.mesh));
         let options = GlbOptions {
             regions: (regions.len() == head.mesh.positions.len()).then_some(&regions[..]),
             textures: &skin,
@@ -326,31 +327,4 @@ fn with_atlas(mesh: &mut crate::mesh::Mesh, atlas: &texture::UvAtlas) {
     }
     mesh.normals = None;
     mesh.recompute_normals();
-}
-
-fn expressions_present(head: &Template) -> bool {
-    expressions::Expression::ALL
-        .iter()
-        .zip(&head.mesh.morph_targets)
-        .all(|(e, t)| e.name() == t.name)
-}
-
-/// A clip that cycles the six expressions (the first six morph targets): each rises
-/// from neutral to full over half a second, holds half a second and falls back.
-pub fn expression_cycle(head: &Template) -> MorphAnimation {
-    let targets = head.mesh.morph_targets.len();
-    let (mut times, mut weights) = (vec![0.0f32], vec![0.0f32; targets]);
-    for e in 0..expressions::Expression::ALL.len().min(targets) {
-        for w in [1.0f32, 1.0, 0.0] {
-            times.push(times[times.len() - 1] + 0.5);
-            let mut frame = vec![0.0f32; targets];
-            frame[e] = w;
-            weights.extend(frame);
-        }
-    }
-    MorphAnimation {
-        name: "expressions".into(),
-        times,
-        weights,
-    }
 }

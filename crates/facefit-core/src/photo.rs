@@ -507,14 +507,7 @@ pub fn decode(bytes: &[u8], limits: &PhotoLimits) -> Result<Photo, PhotoError> {
 /// If the image has no pixels (a zero width or height) or `pixels.len()` is not
 /// `width × height`.
 pub fn encode_png(image: &LinearRgb) -> Vec<u8> {
-    assert_eq!(
-        image.pixels.len(),
-        image.width as usize * image.height as usize,
-        "a {}×{} image has {} pixels",
-        image.width,
-        image.height,
-        image.width as usize * image.height as usize
-    );
+    check_pixel_count(image);
     let mut out = Vec::new();
     PngEncoder::new(&mut out)
         .write_image(
@@ -527,20 +520,24 @@ pub fn encode_png(image: &LinearRgb) -> Vec<u8> {
     out
 }
 
+fn check_pixel_count(image: &LinearRgb) {
+    assert_eq!(
+        image.pixels.len(),
+        image.width as usize * image.height as usize,
+        "{} pixels for a {}×{} image",
+        image.pixels.len(),
+        image.width,
+        image.height
+    );
+}
+
 /// Encodes as a baseline sRGB JPEG of `quality` (1–100, clamped) with no metadata
 /// segments (no EXIF, no ICC).
 ///
 /// # Panics
 /// As [`encode_png`].
 pub fn encode_jpeg(image: &LinearRgb, quality: u8) -> Vec<u8> {
-    assert_eq!(
-        image.pixels.len(),
-        image.width as usize * image.height as usize,
-        "a {}×{} image has {} pixels",
-        image.width,
-        image.height,
-        image.width as usize * image.height as usize
-    );
+    check_pixel_count(image);
     let mut out = Vec::new();
     JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100))
         .write_image(

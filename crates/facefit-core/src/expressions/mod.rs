@@ -14,7 +14,8 @@ pub mod transfer;
 use nalgebra::{Point3, Vector3};
 
 use crate::deform::RegionWeights;
-use crate::mesh::MorphTarget;
+use crate::gltf::MorphAnimation;
+use crate::mesh::{Mesh, MorphTarget};
 use crate::template::{ShapeSet, Template};
 
 pub use rig::{Rig, RigError};
@@ -231,4 +232,34 @@ pub fn morph_targets(
         }
     }
     Ok(targets)
+}
+
+/// A clip that cycles the six expressions (the first six of `mesh`'s morph targets, as
+/// [`morph_targets`] orders them): each rises from neutral to full over half a second,
+/// holds half a second and falls back, one after the other.
+pub fn expression_cycle(mesh: &Mesh) -> MorphAnimation {
+    let targets = mesh.morph_targets.len();
+    let (mut times, mut weights) = (vec![0.0f32], vec![0.0f32; targets]);
+    for e in 0..Expression::ALL.len().min(targets) {
+        for w in [1.0f32, 1.0, 0.0] {
+            times.push(times[times.len() - 1] + 0.5);
+            let mut frame = vec![0.0f32; targets];
+            frame[e] = w;
+            weights.extend(frame);
+        }
+    }
+    MorphAnimation {
+        name: "expressions".into(),
+        times,
+        weights,
+    }
+}
+
+/// Whether `mesh`'s first morph targets are the six expressions, in order.
+pub fn has_expressions(mesh: &Mesh) -> bool {
+    mesh.morph_targets.len() >= Expression::ALL.len()
+        && Expression::ALL
+            .iter()
+            .zip(&mesh.morph_targets)
+            .all(|(e, t)| e.name() == t.name)
 }

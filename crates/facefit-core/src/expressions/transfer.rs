@@ -18,6 +18,7 @@ use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
 
 use crate::mesh::{Mesh, MorphTarget};
+use crate::regions::EdgeGraph;
 use crate::template::ShapeSet;
 
 /// Per position, the rotation-and-scale `σ R` that carries a template delta onto the
@@ -40,7 +41,7 @@ impl LocalTransforms {
             fitted.len(),
             "one fitted position per template position"
         );
-        let rings = OneRings::new(mesh);
+        let rings = EdgeGraph::new(mesh, |_| true);
         let spread = |ps: &[Point3<f64>]| {
             let c = ps.iter().map(|p| p.coords).sum::<Vector3<f64>>() / ps.len().max(1) as f64;
             ps.iter()
@@ -51,15 +52,15 @@ impl LocalTransforms {
         let scale = (spread(fitted) / spread(rest).max(1e-300)).sqrt();
         let mut gradients: Vec<Matrix3<f64>> = (0..rest.len())
             .into_par_iter()
-            .map(|p| gradient(p, rings.of(p), rest, fitted, scale))
+            .map(|p| gradient(p, rings.neighbours(p), rest, fitted, scale))
             .collect();
         let mut next = gradients.clone();
         for _ in 0..SMOOTHING_PASSES {
             next.par_iter_mut().enumerate().for_each(|(p, out)| {
-                let ring = rings.of(p);
+                let ring = rings.neighbours(p);
                 let sum = ring
                     .iter()
-                    .fold(gradients[p], |acc, &q| acc + gradients[q as usize]);
+                    .fold(gradients[p], |acc, &(q, _)| acc + gradients[q as usize]);
                 *out = sum / (ring.len() + 1) as f64;
             });
             std::mem::swap(&mut gradients, &mut next);
@@ -157,57 +158,17 @@ pub const MAX_TURN_DEG: f64 = 20.0;
 /// Range of the isotropic scale applied to a delta.
 pub const SCALE_RANGE: (f64, f64) = (0.75, 1.33);
 
-/// Position adjacency in compressed rows: the neighbours of `p` are
-/// `neighbours[start[p]..start[p + 1]]`.
-struct OneRings {
-    start: Vec<usize>,
-    neighbours: Vec<u32>,
-}
-
-impl OneRings {
-    fn new(mesh: &Mesh) -> OneRings {
-        let n = mesh.positions.len();
-        let mut edges: Vec<(u32, u32)> = Vec::with_capacity(mesh.triangles.len() * 6);
-        for tri in &mesh.triangles {
-            let p = tri.map(|v| mesh.vertex_position[v as usize]);
-            for (a, b) in [(p[0], p[1]), (p[1], p[2]), (p[2], p[0])] {
-                if a != b {
-                    edges.push((a, b));
-                    edges.push((b, a));
-                }
-            }
-        }
-        edges.sort_unstable();
-        edges.dedup();
-        let mut start = vec![0usize; n + 1];
-        for &(a, _) in &edges {
-            start[a as usize + 1] += 1;
-        }
-        for p in 0..n {
-            start[p + 1] += start[p];
-        }
-        OneRings {
-            start,
-            neighbours: edges.into_iter().map(|(_, b)| b).collect(),
-        }
-    }
-
-    fn of(&self, p: usize) -> &[u32] {
-        &self.neighbours[self.start[p]..self.start[p + 1]]
-    }
-}
-
 /// The fit's gradient at template position `p` from its one-ring `ring`, regularised
 /// towards the global `scale` so that a flat ring stays well posed.
 fn gradient(
     p: usize,
-    ring: &[u32],
+    ring: &[(u32, f64)],
     rest: &[Point3<f64>],
     fitted: &[Point3<f64>],
     scale: f64,
 ) -> Matrix3<f64> {
     let (mut a, mut b) = (Matrix3::zeros(), Matrix3::zeros());
-    for &q in ring {
+    for &(q, _) in ring {
         let e = rest[q as usize] - rest[p];
         let f = fitted[q as usize] - fitted[p];
         a += e * e.transpose();
