@@ -1,6 +1,6 @@
 //! `facefit fit REQUEST.json --out DIR`: reads the request and its photos, runs the fit
-//! (facefit_core::fit) and writes `head.glb`, `texture.png` (or `.jpg`) and
-//! `report.json`.
+//! (facefit_core::fit) and writes `head.glb`, `texture.png` (or `.jpg`), `report.json`
+//! and `preview/*.jpg`.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -230,6 +230,18 @@ pub fn run(
     write(&out.join("head.glb"), &glb)?;
     write(&out.join(format!("texture.{ext}")), &texture)?;
 
+    let preview_start = Instant::now();
+    let preview_dir = out.join("preview");
+    std::fs::create_dir_all(&preview_dir)
+        .with_context(|| format!("creating {}", preview_dir.display()))?;
+    for (name, image) in fit::previews(&fitted, &views) {
+        write(
+            &preview_dir.join(format!("{name}.jpg")),
+            &photo::encode_jpeg(&image, 85),
+        )?;
+    }
+    let preview_s = preview_start.elapsed().as_secs_f64();
+
     let mut timings: BTreeMap<String, f64> = fitted
         .timings
         .iter()
@@ -237,6 +249,7 @@ pub fn run(
         .collect();
     timings.insert("decode".into(), decode_s);
     timings.insert("glb".into(), glb_s);
+    timings.insert("previews".into(), preview_s);
     timings.insert("total".into(), decode_s + started.elapsed().as_secs_f64());
     let report = report(request, options, &fitted, timings);
     let json = serde_json::to_vec_pretty(&report).context("serialising the report")?;

@@ -504,6 +504,23 @@ fn fit_of_the_sample_subject_writes_a_valid_head_and_an_accurate_report() {
     for file in ["head.glb", "texture.jpg", "report.json"] {
         assert!(out.join(file).is_file(), "{file} missing");
     }
+    // Previews: every photo with the fitted mesh over it, and two renders.
+    for view in [
+        "front",
+        "left_45",
+        "right_45",
+        "left_profile",
+        "right_profile",
+    ] {
+        let overlay = std::fs::read(out.join(format!("preview/{view}-overlay.jpg"))).unwrap();
+        assert!(overlay.starts_with(b"\xff\xd8\xff"), "{view}: not a JPEG");
+    }
+    for render in ["render-front", "render-side"] {
+        assert!(
+            out.join(format!("preview/{render}.jpg")).is_file(),
+            "{render} missing"
+        );
+    }
     let written: Value =
         serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
     assert_eq!(written, report, "--json prints the report it writes");

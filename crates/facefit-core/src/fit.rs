@@ -328,3 +328,140 @@ fn with_atlas(mesh: &mut crate::mesh::Mesh, atlas: &texture::UvAtlas) {
     mesh.normals = None;
     mesh.recompute_normals();
 }
+
+/// Preview images of a fit, for a person to judge it at a glance: each photo with the
+/// fitted mesh's visible edges (faint white) and its landmarks (green: as marked, red:
+/// where the fitted head puts them) drawn over it, named `<view>-overlay`; and the
+/// textured, lit head from the front and from 60° to its left (`render-front`,
+/// `render-side`, 800×800).
+pub fn previews(fit: &Fit, views: &[FitView<'_>]) -> Vec<(String, LinearRgb)> {
+    use crate::raster::{rasterize, sample_bilinear};
+    let head = &fit.head;
+    let mesh = &head.mesh;
+    let positions = &fit.deformation.positions;
+    let triangles: Vec<[u32; 3]> = mesh
+        .triangles
+        .iter()
+        .map(|tri| tri.map(|v| mesh.vertex_position[v as usize]))
+        .collect();
+    let skin = texture::skin_triangles(head);
+    let mut out = Vec::new();
+
+    let binding = head
+        .scheme(&fit.scheme)
+        .expect("the fit checked the scheme");
+    for recovered in &fit.reconstruction.views {
+        let Some(input) = views.iter().find(|v| v.view == recovered.view) else {
+            continue;
+        };
+        let mut image = input.photo.clone();
+        let camera = &recovered.camera;
+        let view = camera.raster_view(image.width, image.height);
+        let Ok(raster) = rasterize(positions, &triangles, &view, true) else {
+            continue;
+        };
+        // Edges of skin triangles whose midpoint the camera sees.
+        let tolerance = 0.002;
+        for (_, tri) in triangles.iter().enumerate().filter(|&(t, _)| skin(t)) {
+            for (a, b) in [(tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])] {
+                // Each inner edge once: its two triangles list it in opposite directions.
+                if a > b {
+                    continue;
+                }
+                let (pa, pb) = (positions[a as usize], positions[b as usize]);
+                if !raster.is_visible(&view, &nalgebra::center(&pa, &pb), tolerance) {
+                    continue;
+                }
+                if let (Some(qa), Some(qb)) = (camera.project(&pa), camera.project(&pb)) {
+                    draw_line(&mut image, qa, qb, [1.0, 1.0, 1.0], 0.25);
+                }
+            }
+        }
+        for (name, marked) in input.landmarks {
+            let Some(i) = binding.scheme.index_of(name) else {
+                continue;
+            };
+            draw_dot(&mut image, *marked, [0.1, 0.9, 0.1]);
+            let fitted = head.surface_point_on(binding.bindings[i].point, positions);
+            if let Some(q) = camera.project(&fitted) {
+                draw_dot(&mut image, q, [0.95, 0.1, 0.1]);
+            }
+        }
+        out.push((format!("{}-overlay", recovered.view.name()), image));
+    }
+
+    // The textured head, lit from above the camera. The render's frame is the fit's
+    // (template axes), so a camera on +Z looks at the face.
+    let centre = {
+        let (lo, hi) = mesh.bounds().unwrap_or_default();
+        nalgebra::center(&lo, &hi)
+    };
+    let uvs = mesh.uvs.as_deref();
+    let tex = &fit.texture.texture;
+    for (name, yaw) in [("render-front", 0.0f64), ("render-side", 60.0)] {
+        let (w, h) = (800u32, 800u32);
+        let (s, c) = yaw.to_radians().sin_cos();
+        let eye = centre + Vector3::new(0.7 * s, 0.05, 0.7 * c);
+        let camera = Camera::look_at(eye, centre, Vector3::y(), 1500.0, [400.0, 400.0]);
+        let Ok(raster) = rasterize(positions, &triangles, &camera.raster_view(w, h), true) else {
+            continue;
+        };
+        let light = (eye - centre + Vector3::new(0.0, 0.3, 0.0)).normalize();
+        let pixels = raster.shade([0.05, 0.05, 0.06], |t, b| {
+            let [p, q, r] = triangles[t as usize].map(|i| positions[i as usize]);
+            let n = (q - p).cross(&(r - p)).normalize();
+            let lit = (0.35 + 0.65 * n.dot(&light).max(0.0)) as f32;
+            let albedo = match uvs {
+                Some(uvs) if skin(t as usize) => {
+                    let corners = mesh.triangles[t as usize];
+                    let uv = [0, 1].map(|k| {
+                        (0..3)
+                            .map(|j| b[j] * uvs[corners[j] as usize][k])
+                            .sum::<f32>()
+                    });
+                    sample_bilinear(&tex.pixels, tex.width, tex.height, uv)
+                }
+                _ => [0.6, 0.6, 0.6],
+            };
+            albedo.map(|a| a * lit)
+        });
+        out.push((
+            name.to_string(),
+            LinearRgb {
+                width: w,
+                height: h,
+                pixels,
+            },
+        ));
+    }
+    out
+}
+
+/// Blends `colour` at `alpha` along the segment `a`–`b` (one sample per pixel step).
+fn draw_line(image: &mut LinearRgb, a: Point2<f64>, b: Point2<f64>, colour: [f32; 3], alpha: f32) {
+    let steps = (b - a).abs().max().ceil().clamp(1.0, 4096.0) as usize;
+    for k in 0..=steps {
+        let p = a + (b - a) * (k as f64 / steps as f64);
+        blend(image, p.x, p.y, colour, alpha);
+    }
+}
+
+/// A 5 × 5 dot of `colour` centred on `p`.
+fn draw_dot(image: &mut LinearRgb, p: Point2<f64>, colour: [f32; 3]) {
+    for dy in -2..=2 {
+        for dx in -2..=2 {
+            blend(image, p.x + f64::from(dx), p.y + f64::from(dy), colour, 1.0);
+        }
+    }
+}
+
+fn blend(image: &mut LinearRgb, x: f64, y: f64, colour: [f32; 3], alpha: f32) {
+    if !(x >= 0.0 && y >= 0.0 && x < f64::from(image.width) && y < f64::from(image.height)) {
+        return;
+    }
+    let i = y as usize * image.width as usize + x as usize;
+    let px = &mut image.pixels[i];
+    for c in 0..3 {
+        px[c] += (colour[c] - px[c]) * alpha;
+    }
+}
