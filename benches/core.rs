@@ -213,11 +213,7 @@ fn texture_photos(
     let uvs = m.uvs.as_ref().unwrap();
     let skin = facefit_core::texture::skin_triangles(t);
     let skin: Vec<bool> = (0..m.triangles.len()).map(skin).collect();
-    let triangles: Vec<[u32; 3]> = m
-        .triangles
-        .iter()
-        .map(|tri| tri.map(|v| m.vertex_position[v as usize]))
-        .collect();
+    let triangles: Vec<[u32; 3]> = m.position_triangles();
     [
         ("front", 0.0),
         ("left_45", 45.0),

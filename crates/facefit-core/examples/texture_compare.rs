@@ -87,11 +87,7 @@ fn main() {
         width: WIDTH,
         height: HEIGHT,
     };
-    let occluders: Vec<[u32; 3]> = m
-        .triangles
-        .iter()
-        .map(|tri| tri.map(|v| m.vertex_position[v as usize]))
-        .collect();
+    let occluders: Vec<[u32; 3]> = m.position_triangles();
     let raster = rasterize(&m.positions, &occluders, &view, false).expect("render");
     let pixels = raster.shade([0.02, 0.02, 0.025], |tri, b| {
         let tri = tri as usize;

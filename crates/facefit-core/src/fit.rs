@@ -339,11 +339,7 @@ pub fn previews(fit: &Fit, views: &[FitView<'_>]) -> Vec<(String, LinearRgb)> {
     let head = &fit.head;
     let mesh = &head.mesh;
     let positions = &fit.deformation.positions;
-    let triangles: Vec<[u32; 3]> = mesh
-        .triangles
-        .iter()
-        .map(|tri| tri.map(|v| mesh.vertex_position[v as usize]))
-        .collect();
+    let triangles: Vec<[u32; 3]> = mesh.position_triangles();
     let skin = texture::skin_triangles(head);
     let mut out = Vec::new();
 

@@ -269,6 +269,15 @@ impl Mesh {
         }
     }
 
+    /// The triangles as indices into `positions` (what the rasteriser draws), one per
+    /// render triangle, in order.
+    pub fn position_triangles(&self) -> Vec<[u32; 3]> {
+        self.triangles
+            .iter()
+            .map(|tri| tri.map(|v| self.vertex_position[v as usize]))
+            .collect()
+    }
+
     /// Un-normalised face normal of triangle `t`: its length is twice the area, which
     /// gives the area weighting of [`Mesh::recompute_normals`] for free. Zero for a
     /// triangle with a repeated position.

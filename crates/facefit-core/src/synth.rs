@@ -166,12 +166,7 @@ pub fn generate(spec: &SubjectSpec) -> Result<Subject, SynthError> {
         .collect();
 
     let texture = skin_texture(spec.texture_size, spec.seed);
-    let triangles: Vec<[u32; 3]> = t
-        .mesh
-        .triangles
-        .iter()
-        .map(|tri| tri.map(|v| t.mesh.vertex_position[v as usize]))
-        .collect();
+    let triangles = t.mesh.position_triangles();
     let colour_of: Vec<Option<[f32; 3]>> = (0..t.mesh.triangles.len())
         .map(|tri| flat_colour(t, tri))
         .collect();

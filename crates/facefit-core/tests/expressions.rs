@@ -55,12 +55,7 @@ fn artifacts() -> PathBuf {
 
 /// A front render of the head at `positions`, shaded by a light from above left, as PNG.
 fn render(t: &Template, positions: &[Point3<f64>], name: &str) {
-    let triangles: Vec<[u32; 3]> = t
-        .mesh
-        .triangles
-        .iter()
-        .map(|tri| tri.map(|v| t.mesh.vertex_position[v as usize]))
-        .collect();
+    let triangles = t.mesh.position_triangles();
     let (w, h) = (480u32, 560u32);
     let camera = Camera::look_at(
         Point3::new(0.0, 0.01, 0.75),
@@ -101,12 +96,7 @@ fn moved(base: &[Point3<f64>], d: &[Vector3<f64>]) -> Vec<Point3<f64>> {
 /// Per triangle: whether a front or 45° view of the neutral head at `positions` sees it
 /// (the inside of the lips, the mouth and the eye sockets are hidden).
 fn visible_triangles(t: &Template, positions: &[Point3<f64>]) -> Vec<bool> {
-    let triangles: Vec<[u32; 3]> = t
-        .mesh
-        .triangles
-        .iter()
-        .map(|tri| tri.map(|v| t.mesh.vertex_position[v as usize]))
-        .collect();
+    let triangles = t.mesh.position_triangles();
     let mut seen = vec![false; triangles.len()];
     for yaw in [-45.0, 0.0, 45.0] {
         let camera = Camera::orbit(yaw, 0.0, 0.6, 2000.0, [500.0, 500.0]);

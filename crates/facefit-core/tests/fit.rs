@@ -42,12 +42,7 @@ fn render_skin(
     camera: &Camera,
     (w, h): (u32, u32),
 ) -> (Vec<[f32; 3]>, Vec<bool>) {
-    let triangles: Vec<[u32; 3]> = t
-        .mesh
-        .triangles
-        .iter()
-        .map(|tri| tri.map(|v| t.mesh.vertex_position[v as usize]))
-        .collect();
+    let triangles = t.mesh.position_triangles();
     let uvs = t.mesh.uvs.as_ref().unwrap();
     let skin = skin_triangles(t);
     let raster = rasterize(positions, &triangles, &camera.raster_view(w, h), true).unwrap();

@@ -127,12 +127,7 @@ fn observe_with(
     focal: Focal,
 ) -> Vec<ViewObservations> {
     let t = template();
-    let triangles: Vec<[u32; 3]> = t
-        .mesh
-        .triangles
-        .iter()
-        .map(|tri| tri.map(|v| t.mesh.vertex_position[v as usize]))
-        .collect();
+    let triangles = t.mesh.position_triangles();
     let names: Vec<String> = t
         .scheme(scheme)
         .unwrap()

@@ -333,11 +333,7 @@ impl<'a> Fusion<'a> {
             .iter()
             .map(|&(t, q)| surface.plane(t, q))
             .collect();
-        let occluders = mesh
-            .triangles
-            .iter()
-            .map(|t| t.map(|v| mesh.vertex_position[v as usize]))
-            .collect();
+        let occluders = mesh.position_triangles();
         let f32s = |v: &Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
         let geometry = views
             .iter()
