@@ -32,6 +32,32 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the HTTP fitting service (on SQLite + local files in --data by default).
+    Serve {
+        /// Data directory: database, photos and results (created if missing).
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Address to listen on, e.g. 127.0.0.1:8080 (port 0 picks a free port).
+        #[arg(long)]
+        listen: Option<std::net::SocketAddr>,
+        /// Configuration file (TOML); default DATA/facefit.toml when it exists.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Fits run at once (default: one per CPU core).
+        #[arg(long)]
+        workers: Option<usize>,
+    },
+    /// Exit 0 if the local service is ready (`GET /readyz`), 1 if not: a container
+    /// health check. The address comes from the configuration, as for `serve`.
+    Healthcheck {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        listen: Option<std::net::SocketAddr>,
+    },
+    /// Manage the service's API keys.
+    #[command(subcommand)]
+    Keys(KeysCommand),
     /// Work with head templates.
     #[command(subcommand)]
     Template(TemplateCommand),
@@ -100,6 +126,17 @@ enum Command {
 }
 
 #[derive(Subcommand)]
+enum KeysCommand {
+    /// Create an API key for a tenant and print it on stdout (it is shown only once).
+    Create {
+        #[arg(long)]
+        data: PathBuf,
+        #[arg(long)]
+        tenant: String,
+    },
+}
+
+#[derive(Subcommand)]
 enum TemplateCommand {
     /// Write a template as GLB (neutral head with `_REGION` and landmark extras).
     Export {
@@ -144,6 +181,33 @@ pub fn run() -> ExitCode {
 
 fn execute(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::Serve {
+            data,
+            listen,
+            config,
+            workers,
+        } => {
+            let config = crate::config::Config::load(crate::config::Overrides {
+                config,
+                data,
+                listen,
+                workers,
+            })
+            .map_err(|e| BadInput(format!("{e:#}")))?;
+            crate::serve::command(config)
+        }
+        Command::Healthcheck { config, listen } => {
+            let config = crate::config::Config::load(crate::config::Overrides {
+                config,
+                listen,
+                ..Default::default()
+            })
+            .map_err(|e| BadInput(format!("{e:#}")))?;
+            crate::serve::healthcheck(config.listen)
+        }
+        Command::Keys(KeysCommand::Create { data, tenant }) => {
+            crate::serve::create_key(&data, &tenant)
+        }
         Command::Template(TemplateCommand::Export { name, output }) => {
             let template = load_template(&name)?;
             let glb = template_glb(&template)?;
@@ -162,32 +226,11 @@ fn execute(command: Command) -> anyhow::Result<()> {
             let bytes = read_input(&edit, EDIT_MAX_BYTES)?;
             let edit_doc: dto::Edit = serde_json::from_slice(&bytes)
                 .map_err(|e| BadInput(format!("{}: {e}", edit.display())))?;
-            check_template_name(&edit_doc.template)?;
-            let (template, weights) =
-                deform::default_prepared().context("decoding the built-in template")?;
-            let method = deform::Method::from_name(&edit_doc.method).ok_or_else(|| {
-                BadInput(format!(
-                    "{}: method: unknown method {:?}; known: regionwise, multilevel, global",
-                    edit.display(),
-                    edit_doc.method
-                ))
+            let glb = deform_glb(&edit_doc).map_err(|e| match e.downcast::<BadInput>() {
+                Ok(bad) => BadInput(format!("{}: {}", edit.display(), bad.0)).into(),
+                Err(e) => e,
             })?;
-            let displacements: Vec<(&str, nalgebra::Vector3<f64>)> = edit_doc
-                .displacements
-                .iter()
-                .map(|(name, d)| (name.as_str(), nalgebra::Vector3::from(*d)))
-                .collect();
-            let config = deform::DeformConfig {
-                method,
-                ..deform::DeformConfig::default()
-            };
-            let result =
-                deform::deform(template, weights, &edit_doc.scheme, &displacements, &config)
-                    .map_err(|e| BadInput(format!("{}: {e}", edit.display())))?;
-            let mut deformed = template.clone();
-            deformed.mesh.positions = result.positions;
-            deformed.mesh.recompute_normals();
-            write(&output, &template_glb(&deformed)?)
+            write(&output, &glb)
         }
         Command::Fit { request, out, json } => crate::fit::command(&request, &out, json),
         Command::SampleSubject {
@@ -304,6 +347,35 @@ fn head_positions(template: &Template, path: &Path) -> anyhow::Result<Vec<nalgeb
         positions[p as usize] = mesh.vertex(v as u32);
     }
     Ok(positions)
+}
+
+/// The GLB of an elastic edit of the built-in template (`facefit deform`, `POST
+/// /v1/deform`); input errors are [`BadInput`] naming the field.
+pub(crate) fn deform_glb(edit: &dto::Edit) -> anyhow::Result<Vec<u8>> {
+    check_template_name(&edit.template)?;
+    let (template, weights) =
+        deform::default_prepared().context("decoding the built-in template")?;
+    let method = deform::Method::from_name(&edit.method).ok_or_else(|| {
+        BadInput(format!(
+            "method: unknown method {:?}; known: regionwise, multilevel, global",
+            edit.method
+        ))
+    })?;
+    let displacements: Vec<(&str, nalgebra::Vector3<f64>)> = edit
+        .displacements
+        .iter()
+        .map(|(name, d)| (name.as_str(), nalgebra::Vector3::from(*d)))
+        .collect();
+    let config = deform::DeformConfig {
+        method,
+        ..deform::DeformConfig::default()
+    };
+    let result = deform::deform(template, weights, &edit.scheme, &displacements, &config)
+        .map_err(|e| BadInput(format!("displacements: {e}")))?;
+    let mut deformed = template.clone();
+    deformed.mesh.positions = result.positions;
+    deformed.mesh.recompute_normals();
+    template_glb(&deformed)
 }
 
 /// The GLB of a neutral template: its mesh, `_REGION`, and the landmarks of every scheme.

@@ -139,6 +139,19 @@ pub struct FitRequest {
     /// Free-form client data, returned as given.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub metadata: Option<serde_json::Map<String, serde_json::Value>>,
+    /// Where `POST /v1/fits` announces the job's end (ignored by `facefit fit`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub webhook: Option<Webhook>,
+}
+
+/// A webhook: a URL that receives a signed POST (Standard Webhooks) when the job ends.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Webhook {
+    /// `https://…` (or `http://…`).
+    pub url: String,
+    /// The signing secret, `whsec_` + base64 of 24–64 random bytes.
+    pub secret: String,
 }
 
 /// One photo of a fit request.
@@ -179,6 +192,8 @@ pub struct FitOptions {
     pub blendshape_names: String,
     /// The animation clip cycling the six expressions.
     pub animation: bool,
+    /// The preview images (each photo with the fitted mesh over it, two renders).
+    pub previews: bool,
 }
 
 impl Default for FitOptions {
@@ -192,6 +207,7 @@ impl Default for FitOptions {
             blendshapes: true,
             blendshape_names: "template".into(),
             animation: true,
+            previews: true,
         }
     }
 }
@@ -319,6 +335,7 @@ mod tests {
         }
         let request: FitRequest = serde_json::from_str(
             r#"{"scheme": "ibug68", "metadata": {"a": 1},
+                "webhook": {"url": "https://example.com/h", "secret": "whsec_AAAA"},
                 "views": [{"name": "front", "photo": "f.jpg", "landmarks": {}, "focal_px": 1.0, "yaw_deg": 0.0}]}"#,
         )
         .unwrap();

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::Instant;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use facefit_core::deform::Method;
 use facefit_core::expressions::{ExpressionOptions, ShapeNames};
 use facefit_core::fit::{self, Fit, FitOptions, FitView};
@@ -27,6 +27,7 @@ pub struct Options {
     pub fit: FitOptions,
     /// `png` or `jpeg`.
     pub texture_format: &'static str,
+    pub previews: bool,
 }
 
 /// Checks a request's options; each error names the field.
@@ -81,6 +82,7 @@ pub fn options(request: &FitRequest) -> Result<Options, BadInput> {
             animation: o.animation,
         },
         texture_format,
+        previews: o.previews,
     })
 }
 
@@ -98,33 +100,30 @@ pub struct Input {
     pub views: Vec<InputView>,
 }
 
-/// Checks the request's views and decodes their photos; `photo(view index, reference)`
-/// returns the photo's bytes. Every error names the view (`views[i]`) and field.
-pub fn input(
-    request: &FitRequest,
-    mut photo_bytes: impl FnMut(usize, &str) -> anyhow::Result<Vec<u8>>,
-) -> anyhow::Result<Input> {
+/// Checks what can be checked of a request without its photos: the template, the scheme,
+/// the views (known names, none twice, one to five) and their landmark names. Returns the
+/// views; every error names the field (`views[i].name`).
+pub fn check(request: &FitRequest) -> Result<Vec<View>, BadInput> {
     if request.template != facefit_core::template::DEFAULT_TEMPLATE_NAME {
-        bail!(BadInput(format!(
+        return Err(BadInput(format!(
             "template: unknown template {:?}; known: default",
             request.template
         )));
     }
-    if facefit_core::landmarks::scheme(&request.scheme).is_none() {
-        bail!(BadInput(format!(
+    let Some(scheme) = facefit_core::landmarks::scheme(&request.scheme) else {
+        return Err(BadInput(format!(
             "scheme: unknown landmark scheme {:?}; known: {}",
             request.scheme,
             facefit_core::landmarks::SCHEMES.join(", ")
         )));
-    }
+    };
     if request.views.is_empty() || request.views.len() > View::ALL.len() {
-        bail!(BadInput(format!(
+        return Err(BadInput(format!(
             "views: {} views given; one to five are accepted",
             request.views.len()
         )));
     }
-    let limits = PhotoLimits::default();
-    let mut views: Vec<InputView> = Vec::with_capacity(request.views.len());
+    let mut views: Vec<View> = Vec::with_capacity(request.views.len());
     for (i, v) in request.views.iter().enumerate() {
         let at = |field: &str| format!("views[{i}].{field}");
         let view = View::from_name(&v.name).ok_or_else(|| {
@@ -134,16 +133,44 @@ pub fn input(
                 v.name
             ))
         })?;
-        if views.iter().any(|w| w.view == view) {
-            bail!(BadInput(format!(
+        if views.contains(&view) {
+            return Err(BadInput(format!(
                 "{}: view {:?} given twice",
                 at("name"),
                 v.name
             )));
         }
+        if let Some(name) = v.landmarks.keys().find(|n| scheme.index_of(n).is_none()) {
+            return Err(BadInput(format!(
+                "{}: {name:?} is not a landmark of scheme {}",
+                at("landmarks"),
+                request.scheme
+            )));
+        }
+        if let Some(f) = v.focal_px.filter(|f| !(f.is_finite() && *f > 0.0)) {
+            return Err(BadInput(format!(
+                "{}: {f} is not a positive focal length in pixels",
+                at("focal_px")
+            )));
+        }
+        views.push(view);
+    }
+    Ok(views)
+}
+
+/// Checks the request (as [`check`]) and decodes its photos; `photo(view index,
+/// reference)` returns the photo's bytes. Every error names the view (`views[i]`) and field.
+pub fn input(
+    request: &FitRequest,
+    limits: &PhotoLimits,
+    mut photo_bytes: impl FnMut(usize, &str) -> anyhow::Result<Vec<u8>>,
+) -> anyhow::Result<Input> {
+    let checked = check(request)?;
+    let mut views: Vec<InputView> = Vec::with_capacity(request.views.len());
+    for ((i, v), view) in request.views.iter().enumerate().zip(checked) {
         let bytes = photo_bytes(i, &v.photo)?;
-        let decoded = photo::decode(&bytes, &limits)
-            .map_err(|e| BadInput(format!("{} ({}): {e}", at("photo"), v.photo)))?;
+        let decoded = photo::decode(&bytes, limits)
+            .map_err(|e| BadInput(format!("views[{i}].photo ({}): {e}", v.photo)))?;
         let landmarks: Vec<(String, Point2<f64>)> = v
             .landmarks
             .iter()
@@ -170,16 +197,30 @@ pub struct Written {
     pub report: FitReport,
 }
 
-/// Runs the fit of `request` on `input` and writes its files into `out`. Progress lines
-/// go to `progress`.
+/// Why [`run`] stopped without a result.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// The client's input is at fault (the message names the field).
+    #[error(transparent)]
+    Input(#[from] BadInput),
+    /// `progress` asked to stop.
+    #[error("the fit was cancelled")]
+    Cancelled,
+    /// facefit or the machine is at fault.
+    #[error(transparent)]
+    Internal(#[from] anyhow::Error),
+}
+
+/// Runs the fit of `request` on `input` and writes its files into `out`. After each stage
+/// `progress(stage, fraction)` is called; it returns `false` to cancel the fit.
 pub fn run(
     request: &FitRequest,
     input: &Input,
     options: &Options,
     out: &Path,
     decode_s: f64,
-    mut progress: impl FnMut(&str, f64),
-) -> anyhow::Result<Written> {
+    mut progress: impl FnMut(&str, f64) -> bool,
+) -> Result<Written, RunError> {
     let started = Instant::now();
     let views: Vec<FitView> = input
         .views
@@ -193,14 +234,13 @@ pub fn run(
         })
         .collect();
     let result = fit::fit(&request.scheme, &views, &options.fit, |stage, fraction| {
-        progress(stage.name(), fraction);
-        true
+        progress(stage.name(), fraction)
     });
     let fitted = match result {
         Ok(Some(f)) => f,
-        Ok(None) => bail!("the fit was cancelled"),
-        Err(e) if e.is_input_error() => bail!(BadInput(e.to_string())),
-        Err(e) => return Err(e).context("fitting"),
+        Ok(None) => return Err(RunError::Cancelled),
+        Err(e) if e.is_input_error() => return Err(BadInput(e.to_string()).into()),
+        Err(e) => return Err(anyhow::Error::new(e).context("fitting").into()),
     };
 
     let glb_start = Instant::now();
@@ -231,14 +271,19 @@ pub fn run(
     write(&out.join(format!("texture.{ext}")), &texture)?;
 
     let preview_start = Instant::now();
-    let preview_dir = out.join("preview");
-    std::fs::create_dir_all(&preview_dir)
-        .with_context(|| format!("creating {}", preview_dir.display()))?;
-    for (name, image) in fit::previews(&fitted, &views) {
-        write(
-            &preview_dir.join(format!("{name}.jpg")),
-            &photo::encode_jpeg(&image, 85),
-        )?;
+    if options.previews {
+        if !progress("previews", 0.0) {
+            return Err(RunError::Cancelled);
+        }
+        let preview_dir = out.join("preview");
+        std::fs::create_dir_all(&preview_dir)
+            .with_context(|| format!("creating {}", preview_dir.display()))?;
+        for (name, image) in fit::previews(&fitted, &views) {
+            write(
+                &preview_dir.join(format!("{name}.jpg")),
+                &photo::encode_jpeg(&image, 85),
+            )?;
+        }
     }
     let preview_s = preview_start.elapsed().as_secs_f64();
 
@@ -386,7 +431,7 @@ pub fn command(request_path: &Path, out: &Path, json: bool) -> anyhow::Result<()
     let base = request_path.parent().unwrap_or(Path::new("."));
     let decode = Instant::now();
     let limits = PhotoLimits::default();
-    let input = input(&request, |i, reference| {
+    let input = input(&request, &limits, |i, reference| {
         let path = base.join(reference);
         read_input(&path, limits.max_bytes as u64).with_context(|| format!("views[{i}].photo"))
     })?;
@@ -402,8 +447,14 @@ pub fn command(request_path: &Path, out: &Path, json: bool) -> anyhow::Result<()
             if !quiet && fraction >= 1.0 {
                 eprintln!("facefit: {stage} done");
             }
+            true
         },
-    )?;
+    )
+    .map_err(|e| match e {
+        RunError::Input(bad) => anyhow::Error::new(bad),
+        RunError::Cancelled => anyhow::anyhow!("the fit was cancelled"),
+        RunError::Internal(e) => e,
+    })?;
     if json {
         println!(
             "{}",

@@ -1,10 +1,17 @@
-//! The `facefit` binary: the command-line shell around facefit-core (and, later, the
-//! HTTP service). Only this crate touches files, JSON wire types and the terminal.
+//! The `facefit` binary: the command-line shell and the HTTP service around
+//! facefit-core. Only this crate touches files, the network, the database, JSON wire
+//! types and the terminal.
 
 mod cli;
+mod config;
 mod dto;
 mod fit;
+mod http;
+mod jobs;
 mod sample;
+mod serve;
+mod storage;
+mod webhook;
 
 use std::process::ExitCode;
 

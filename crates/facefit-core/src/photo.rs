@@ -556,6 +556,27 @@ pub fn encode_jpeg(image: &LinearRgb, quality: u8) -> Vec<u8> {
 /// with its own sample format (16-bit, greyscale and alpha are kept). The copy needs no
 /// orientation tag: its pixels are already upright.
 pub fn strip_metadata(bytes: &[u8], limits: &PhotoLimits) -> Result<Vec<u8>, PhotoError> {
+    sanitise(bytes, limits).map(|s| s.bytes)
+}
+
+/// What [`sanitise`] makes of an upload: the clean copy, and the facts read from the
+/// original before its metadata was dropped.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sanitised {
+    /// The re-encoded photo (as [`strip_metadata`]).
+    pub bytes: Vec<u8>,
+    pub format: PhotoFormat,
+    /// Upright size (orientation applied).
+    pub width: u32,
+    pub height: u32,
+    /// The original's EXIF camera facts (focal length, orientation that was applied).
+    pub metadata: PhotoMetadata,
+    pub warnings: Vec<PhotoWarning>,
+}
+
+/// Checks and decodes an upload, as [`decode`], and re-encodes it without metadata, as
+/// [`strip_metadata`]; what a service stores in place of the upload.
+pub fn sanitise(bytes: &[u8], limits: &PhotoLimits) -> Result<Sanitised, PhotoError> {
     let upright = decode_upright(bytes, limits)?;
     let mut out = Vec::new();
     let written = match upright.format {
@@ -565,7 +586,14 @@ pub fn strip_metadata(bytes: &[u8], limits: &PhotoLimits) -> Result<Vec<u8>, Pho
             .write_with_encoder(JpegEncoder::new_with_quality(&mut out, 92)),
     };
     written.map_err(|e| PhotoError::Encode(e.to_string()))?;
-    Ok(out)
+    Ok(Sanitised {
+        bytes: out,
+        format: upright.format,
+        width: upright.image.width(),
+        height: upright.image.height(),
+        metadata: upright.metadata,
+        warnings: upright.warnings,
+    })
 }
 
 /// A decoded photo in the file's own sample format, orientation applied.
@@ -587,6 +615,12 @@ fn decode_upright(bytes: &[u8], limits: &PhotoLimits) -> Result<Upright, PhotoEr
         });
     }
     let format = sniff_format(bytes)?;
+    if format == PhotoFormat::Jpeg && !jpeg_is_complete(bytes) {
+        // The JPEG decoder pads a truncated scan with grey rather than failing.
+        return Err(PhotoError::Corrupt(
+            "the JPEG data ends before its end-of-image marker: the file is truncated".into(),
+        ));
+    }
     let fail = |e: ImageError| PhotoError::from_decoder(e, format);
 
     // The reader's allocation limit reaches the PNG decoder's own buffers (rows, colour
@@ -667,6 +701,38 @@ fn decode_upright(bytes: &[u8], limits: &PhotoLimits) -> Result<Upright, PhotoEr
         metadata,
         warnings,
     })
+}
+
+/// Whether a JPEG's marker structure runs from SOI to an EOI: each segment's length is
+/// followed, each scan's entropy-coded data skipped (stuffed `FF 00` bytes and restart
+/// markers are part of it). A file cut short ends inside a segment or a scan.
+fn jpeg_is_complete(b: &[u8]) -> bool {
+    let mut i = 2;
+    while i + 1 < b.len() {
+        if b[i] != 0xFF {
+            return false;
+        }
+        let marker = b[i + 1];
+        match marker {
+            0xFF => i += 1,
+            0xD9 => return true,
+            0x01 | 0xD0..=0xD7 => i += 2,
+            _ => {
+                let Some(len) = b.get(i + 2..i + 4) else {
+                    return false;
+                };
+                i += 2 + usize::from(u16::from_be_bytes([len[0], len[1]]));
+                if marker == 0xDA {
+                    while i + 1 < b.len()
+                        && !(b[i] == 0xFF && b[i + 1] != 0 && !(0xD0..=0xD7).contains(&b[i + 1]))
+                    {
+                        i += 1;
+                    }
+                }
+            }
+        }
+    }
+    false
 }
 
 fn sniff_format(bytes: &[u8]) -> Result<PhotoFormat, PhotoError> {

@@ -1122,3 +1122,21 @@ fn decoding_a_12_megapixel_jpeg_is_quick() {
     assert_eq!((decoded.image.width, decoded.image.height), (w, h));
     assert_eq!(decoded.image.pixels.len(), (w * h) as usize);
 }
+
+#[test]
+fn a_truncated_jpeg_is_corrupt_wherever_it_is_cut() {
+    let jpeg = jpeg_of(&DynamicImage::ImageRgb8(varied_rgb(96, 64)), 90);
+    // Whole, with bytes after the end-of-image marker (as some cameras append): fine.
+    assert!(decode(&jpeg, &PhotoLimits::default()).is_ok());
+    let mut trailer = jpeg.clone();
+    trailer.extend_from_slice(b"\0\0vendor trailer");
+    assert!(decode(&trailer, &PhotoLimits::default()).is_ok());
+    // Cut anywhere after the header — inside a segment or inside the scan: corrupt.
+    for keep in [0.1, 0.3, 0.5, 0.9, 0.99] {
+        let cut = &jpeg[..(jpeg.len() as f64 * keep) as usize];
+        match decode(cut, &PhotoLimits::default()) {
+            Err(PhotoError::Corrupt(_)) => {}
+            other => panic!("cut at {keep}: {other:?}"),
+        }
+    }
+}

@@ -1,0 +1,83 @@
+#!/usr/bin/env bash
+# Load benchmark of `facefit serve` (release build), from a second process:
+#
+#  1. single-job time: one fit of the sample subject alone (submit → succeeded);
+#  2. status reads under load: while fits keep both workers busy, wrk hammers
+#     GET /v1/fits/{id} (requests/s, latency percentiles);
+#  3. burst throughput: 20 submissions at once, jobs/s until all succeeded, against
+#     cores ÷ single-job time.
+#
+#   cargo build --release && benches/serve_load.sh [target/release/facefit]
+#
+# Needs curl, python3 and wrk (Debian: apt-get install wrk).
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+bin="${1:-$root/target/release/facefit}"
+duration="${WRK_DURATION:-10s}"
+connections="${WRK_CONNECTIONS:-32}"
+command -v wrk >/dev/null || { echo "serve_load.sh: wrk not found (apt-get install wrk)" >&2; exit 2; }
+
+data="$(mktemp -d)"
+pid=""
+trap '[[ -n "$pid" ]] && kill "$pid" 2>/dev/null; wait 2>/dev/null; rm -rf "$data"' EXIT
+key="$("$bin" keys create --data "$data" --tenant bench)"
+FACEFIT_LOG=warn FACEFIT_LIMITS__TENANT_SUBMIT_BURST=100 \
+    "$bin" serve --data "$data" --listen 127.0.0.1:0 >"$data/out" 2>"$data/err" &
+pid=$!
+for _ in $(seq 100); do
+    url="$(sed -n 's|^facefit: listening on \(http://[^ ]*\)$|\1|p' "$data/out")"
+    [[ -n "$url" ]] && break
+    sleep 0.1
+done
+sample="$root/api/examples/sample-subject"
+auth="Authorization: Bearer $key"
+submit() {
+    local parts=(-F "request=@$sample/request.json;type=application/json") v
+    for v in front left_45 right_45 left_profile right_profile; do
+        parts+=(-F "$v.jpg=@$sample/$v.jpg;type=image/jpeg")
+    done
+    curl -fsS -H "$auth" "${parts[@]}" "$url/v1/fits" | python3 -c 'import json,sys; print(json.load(sys.stdin)["id"])'
+}
+status() { curl -fsS -H "$auth" "$url/v1/fits/$1" | python3 -c 'import json,sys; print(json.load(sys.stdin)["status"])'; }
+wait_all() {
+    local id
+    for id in "$@"; do
+        while [[ "$(status "$id")" != succeeded ]]; do sleep 0.05; done
+    done
+}
+now() { python3 -c 'import time; print(time.time())'; }
+
+cores="$(nproc)"
+echo "== facefit serve load benchmark: $cores cores, $("$bin" --version)"
+
+# 1. One job alone (the first warms the template cache; the second is measured).
+wait_all "$(submit)"
+t0="$(now)"; wait_all "$(submit)"; t1="$(now)"
+single="$(python3 -c "print(f'{$t1 - $t0:.3f}')")"
+echo "single job: ${single} s (submit → succeeded, default options)"
+
+# 2. Status reads while fits run on every worker.
+probe="$(submit)"
+wait_all "$probe"
+busy=()
+for _ in $(seq 8); do busy+=("$(submit)"); done
+sleep 0.5
+echo "status reads: wrk -t2 -c$connections -d$duration GET /v1/fits/{id} with ${#busy[@]} fits queued/running"
+wrk -t2 -c"$connections" -d"$duration" --latency -H "$auth" "$url/v1/fits/$probe" | tee "$data/wrk"
+running="$(curl -fsS -H "$auth" "$url/v1/fits?status=running" | python3 -c 'import json,sys; print(len(json.load(sys.stdin)["items"]))')"
+echo "fits running when wrk finished: $running"
+wait_all "${busy[@]}"
+
+# 3. A burst of 20 submissions.
+t0="$(now)"
+burst=()
+for _ in $(seq 20); do burst+=("$(submit)"); done
+wait_all "${burst[@]}"
+t1="$(now)"
+python3 - "$t0" "$t1" "$single" "$cores" <<'PY'
+import sys
+t0, t1, single, cores = map(float, sys.argv[1:])
+rate = 20 / (t1 - t0)
+ideal = cores / single
+print(f"burst of 20: {t1 - t0:.2f} s, {rate:.3f} jobs/s; cores/single-job = {ideal:.3f} jobs/s; ratio {rate / ideal:.0%}")
+PY
