@@ -1159,3 +1159,132 @@ async fn deform_templates_and_landmark_schemes_answer() {
         Some("template"),
     );
 }
+
+#[tokio::test]
+async fn transient_failures_retry_with_backoff_and_bad_input_fails_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let key = create_key(dir.path(), "retry");
+    let server = Server::start(
+        dir.path(),
+        &[
+            ("FACEFIT_WORKERS", "1"),
+            ("FACEFIT_JOBS__MAX_ATTEMPTS", "3"),
+            ("FACEFIT_JOBS__RETRY_BACKOFF_S", "0.2"),
+        ],
+    );
+    let api = Api::new(&server, &key);
+    // A fit that cannot succeed from its input: too few landmarks in every view.
+    let (_, hopeless, _) = api
+        .submit(&request(|r| {
+            for v in r["views"].as_array_mut().unwrap() {
+                let lm = v["landmarks"].as_object_mut().unwrap();
+                let keep: Vec<String> = lm.keys().take(3).cloned().collect();
+                lm.retain(|k, _| keep.contains(k));
+            }
+        }))
+        .await;
+    // A job whose stored photo vanished (a storage failure): retried, then failed.
+    let (_, broken, _) = api.submit(&request(|_| {})).await;
+    let hopeless = hopeless["id"].as_str().unwrap().to_string();
+    let broken = broken["id"].as_str().unwrap().to_string();
+    std::fs::remove_file(
+        server
+            .data
+            .join("blobs/jobs")
+            .join(&broken)
+            .join("photos/2.jpg"),
+    )
+    .unwrap();
+
+    let failed = api.wait(&hopeless, Duration::from_secs(60)).await;
+    assert_eq!(failed["status"], "failed", "{failed}");
+    assert_eq!(failed["attempts"], 1, "bad input is not retried: {failed}");
+    assert_eq!(failed["error"]["status"], 422, "{failed}");
+    assert!(!failed["error"]["detail"].as_str().unwrap().is_empty());
+
+    let start = Instant::now();
+    let failed = api.wait(&broken, Duration::from_secs(60)).await;
+    assert_eq!(failed["status"], "failed", "{failed}");
+    assert_eq!(failed["attempts"], 3, "{failed}");
+    assert_eq!(failed["error"]["status"], 500, "{failed}");
+    // Backoff 0.2 s then 0.4 s between the three attempts.
+    assert!(
+        start.elapsed() >= Duration::from_millis(600),
+        "{:?}",
+        start.elapsed()
+    );
+    assert!(files_under(&server.data.join("blobs/jobs").join(&broken)).is_empty());
+}
+
+#[tokio::test]
+async fn deleting_a_running_job_stops_it_and_erases_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let key = create_key(dir.path(), "del");
+    let server = Server::start(dir.path(), &[("FACEFIT_WORKERS", "1")]);
+    let api = Api::new(&server, &key);
+    let (_, job, _) = api.submit(&request(|_| {})).await;
+    let id = job["id"].as_str().unwrap().to_string();
+    api.wait_status(&id, "running", Duration::from_secs(30))
+        .await;
+    let start = Instant::now();
+    let r = api
+        .http
+        .delete(api.url(&format!("/v1/fits/{id}")))
+        .bearer_auth(&key)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::NO_CONTENT);
+    eprintln!(
+        "DELETE of a running fit: {:.2} s",
+        start.elapsed().as_secs_f64()
+    );
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert!(!server.data.join("blobs/jobs").join(&id).exists());
+    let (status, _) = api.get(&format!("/v1/fits/{id}")).await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    // The worker is free again.
+    let (_, next, _) = api.submit(&request(|_| {})).await;
+    let next = api
+        .wait(next["id"].as_str().unwrap(), Duration::from_secs(60))
+        .await;
+    assert_eq!(next["status"], "succeeded");
+}
+
+#[tokio::test]
+async fn sigterm_past_the_grace_period_gives_the_job_back_uncounted() {
+    let dir = tempfile::tempdir().unwrap();
+    let key = create_key(dir.path(), "grace");
+    let env = [("FACEFIT_WORKERS", "1"), ("FACEFIT_SHUTDOWN_GRACE_S", "0")];
+    let mut server = Server::start(dir.path(), &env);
+    let api = Api::new(&server, &key);
+    let (_, job, _) = api
+        .submit(&request(|r| r["options"]["previews"] = json!(true)))
+        .await;
+    let id = job["id"].as_str().unwrap().to_string();
+    api.wait_status(&id, "running", Duration::from_secs(30))
+        .await;
+    server.sigterm();
+    let start = Instant::now();
+    while server.child.try_wait().unwrap().is_none() {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "still running after SIGTERM"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    drop(server);
+    let server = Server::start(dir.path(), &env);
+    let api = Api::new(&server, &key);
+    let job = api.job(&id).await;
+    assert!(
+        job["status"] == "queued" || job["status"] == "running" || job["status"] == "succeeded",
+        "{job}"
+    );
+    let done = api.wait(&id, Duration::from_secs(60)).await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(
+        done["attempts"], 1,
+        "a released attempt does not count: {done}"
+    );
+}
