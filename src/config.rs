@@ -49,6 +49,10 @@ pub struct Limits {
     pub photo_pixels: u64,
     /// The request JSON part (413 above).
     pub request_bytes: usize,
+    /// Submissions being received at once (503 above): each is held in memory.
+    pub concurrent_uploads: usize,
+    /// Seconds a request may take before it is answered 408 (uploads included).
+    pub request_timeout_s: f64,
     /// Queued jobs of all tenants (503 above).
     pub queue_depth: u64,
     /// Queued + running jobs of one tenant (429 above).
@@ -116,6 +120,8 @@ impl Default for Limits {
             photo_bytes: 20 << 20,
             photo_pixels: 50_000_000,
             request_bytes: 4 << 20,
+            concurrent_uploads: 16,
+            request_timeout_s: 120.0,
             queue_depth: 1000,
             tenant_active_jobs: 100,
             tenant_submit_per_s: 2.0,

@@ -73,6 +73,7 @@ async fn serve(config: Config) -> anyhow::Result<()> {
         blobs,
         keys: KeyCache::default(),
         running: Default::default(),
+        uploads: tokio::sync::Semaphore::new(config.limits.concurrent_uploads),
         wake: Notify::new(),
         shutdown,
         metrics,
@@ -103,14 +104,29 @@ async fn serve(config: Config) -> anyhow::Result<()> {
     tasks.push(tokio::spawn(crate::webhook::deliver(app.clone())));
 
     let grace = Duration::from_secs_f64(app.config.shutdown_grace_s);
-    axum::serve(listener, http::router(app.clone()))
-        .with_graceful_shutdown(async move {
-            signal().await;
-            tracing::info!("shutting down: no new requests; running fits get {grace:?}");
-            let _ = shutdown_send.send(true);
-        })
-        .await
-        .context("serving HTTP")?;
+    let mut server = tokio::spawn(
+        axum::serve(listener, http::router(app.clone()))
+            .with_graceful_shutdown(async move {
+                signal().await;
+                tracing::info!("shutting down: no new requests; running fits get {grace:?}");
+                let _ = shutdown_send.send(true);
+            })
+            .into_future(),
+    );
+    let mut stopping = app.shutdown.clone();
+    tokio::select! {
+        served = &mut server => served.context("the HTTP server")?.context("serving HTTP")?,
+        _ = stopping.wait_for(|s| *s) => {
+            // Open connections (a slow upload, an idle keep-alive) get the grace period.
+            match tokio::time::timeout(grace + Duration::from_secs(1), &mut server).await {
+                Ok(served) => served.context("the HTTP server")?.context("serving HTTP")?,
+                Err(_) => {
+                    tracing::warn!("connections still open after the grace period: closing them");
+                    server.abort();
+                }
+            }
+        }
+    }
     // Workers stop claiming at once and give back what they could not finish in time.
     let _ = tokio::time::timeout(grace + Duration::from_secs(5), async {
         for t in tasks {

@@ -63,15 +63,18 @@ pub fn is_private_ip(ip: IpAddr) -> bool {
     }
 }
 
+/// The HTTP client of webhook deliveries: no redirects, a timeout per delivery.
+fn client_builder(timeout: Duration) -> reqwest::ClientBuilder {
+    reqwest::Client::builder()
+        .redirect(reqwest::redirect::Policy::none())
+        .timeout(timeout)
+        .user_agent(concat!("facefit/", env!("CARGO_PKG_VERSION")))
+}
+
 /// Delivers due webhooks until shutdown.
 pub async fn deliver(app: AppState) {
     let config = &app.config.webhooks;
-    let client = match reqwest::Client::builder()
-        .redirect(reqwest::redirect::Policy::none())
-        .timeout(Duration::from_secs_f64(config.timeout_s))
-        .user_agent(concat!("facefit/", env!("CARGO_PKG_VERSION")))
-        .build()
-    {
+    let client = match client_builder(Duration::from_secs_f64(config.timeout_s)).build() {
         Ok(c) => c,
         Err(e) => {
             tracing::error!(error = %e, "webhooks disabled: no HTTP client");
@@ -83,7 +86,10 @@ pub async fn deliver(app: AppState) {
         match app.store.due_deliveries(20).await {
             Ok(due) => {
                 for d in due {
-                    let result = attempt(&client, &d, config.allow_private_hosts).await;
+                    let Some(payload) = payload(&app, &d).await else {
+                        continue;
+                    };
+                    let result = attempt(&client, &d, &payload, config).await;
                     let retry_at = (result.is_err()
                         && d.attempts + 1 < i64::from(config.max_attempts))
                     .then(|| {
@@ -94,9 +100,10 @@ pub async fn deliver(app: AppState) {
                         Ok(()) => {
                             tracing::info!(job = %d.job_id, url = %d.url, "webhook delivered")
                         }
-                        Err(e) => {
-                            tracing::warn!(job = %d.job_id, url = %d.url, error = %e, retry = retry_at.is_some(), "webhook failed")
-                        }
+                        Err(e) => tracing::warn!(
+                            job = %d.job_id, url = %d.url, error = %e,
+                            retry = retry_at.is_some(), "webhook failed"
+                        ),
                     }
                     if let Err(e) = app.store.delivery_attempted(&d.id, result, retry_at).await {
                         tracing::error!(error = %e, "recording a webhook delivery");
@@ -112,35 +119,90 @@ pub async fn deliver(app: AppState) {
     }
 }
 
+/// The body of a delivery: stored, or built from the job now (and stored, so retries
+/// resend the same bytes). `None` when the job was erased meanwhile.
+async fn payload(app: &AppState, d: &Delivery) -> Option<String> {
+    if let Some(p) = &d.payload {
+        return Some(p.clone());
+    }
+    let job = match app.store.job_by_id(&d.job_id).await {
+        Ok(Some(job)) => job,
+        Ok(None) => {
+            let _ = app
+                .store
+                .delivery_attempted(&d.id, Err("the job was erased".into()), None)
+                .await;
+            return None;
+        }
+        Err(e) => {
+            tracing::error!(error = %e, "reading a webhook's job");
+            return None;
+        }
+    };
+    let payload = serde_json::json!({
+        "type": d.event,
+        "timestamp": humantime::format_rfc3339_millis(std::time::SystemTime::now()).to_string(),
+        "data": crate::http::fits::Resource::new(&job),
+    })
+    .to_string();
+    app.store.set_payload(&d.id, &payload).await.ok()?;
+    Some(payload)
+}
+
 async fn attempt(
     client: &reqwest::Client,
     d: &Delivery,
-    allow_private: bool,
+    payload: &str,
+    config: &crate::config::WebhookConfig,
 ) -> Result<(), String> {
     let url = reqwest::Url::parse(&d.url).map_err(|e| format!("bad URL: {e}"))?;
-    if !allow_private {
-        // Names are resolved here too, so a public name pointing at a private address
-        // is refused (checked again at connect time only by the operating system).
-        let host = url.host_str().ok_or("no host")?;
-        let port = url.port_or_known_default().unwrap_or(443);
-        let addrs = tokio::net::lookup_host((host, port))
-            .await
-            .map_err(|e| format!("resolving {host}: {e}"))?;
-        for a in addrs {
-            if is_private_ip(a.ip()) {
-                return Err(format!("{host} resolves to the private address {}", a.ip()));
+    let mut pinned = None;
+    if !config.allow_private_hosts {
+        match url.host() {
+            Some(Host::Domain(name)) => {
+                // The name is resolved here and the connection pinned to the address
+                // checked, so a name cannot be re-pointed at a private address between
+                // the check and the connection.
+                let port = url.port_or_known_default().unwrap_or(443);
+                let addrs: Vec<std::net::SocketAddr> = tokio::net::lookup_host((name, port))
+                    .await
+                    .map_err(|e| format!("resolving {name}: {e}"))?
+                    .collect();
+                if let Some(a) = addrs.iter().find(|a| is_private_ip(a.ip())) {
+                    return Err(format!("{name} resolves to the private address {}", a.ip()));
+                }
+                let first = *addrs
+                    .first()
+                    .ok_or_else(|| format!("{name} has no address"))?;
+                pinned = Some((name.to_string(), first));
             }
+            Some(host) if is_private_host(&host) => {
+                return Err(format!("{host} is a private address"));
+            }
+            Some(_) => {}
+            None => return Err("the URL has no host".into()),
         }
     }
+    let pinned_client;
+    let client = match pinned {
+        Some((name, addr)) => {
+            pinned_client = client_builder(Duration::from_secs_f64(config.timeout_s))
+                .resolve(&name, addr)
+                .build()
+                .map_err(|e| e.to_string())?;
+            &pinned_client
+        }
+        None => client,
+    };
     let timestamp = now_ms() / 1000;
-    let signature = sign(&d.secret, &d.id, timestamp, &d.payload).ok_or("invalid secret")?;
+    let signature = sign(&d.secret, &d.id, timestamp, payload).ok_or("invalid secret")?;
     let response = client
         .post(url)
         .header("content-type", "application/json")
         .header("webhook-id", &d.id)
         .header("webhook-timestamp", timestamp.to_string())
         .header("webhook-signature", signature)
-        .body(d.payload.clone())
+        .body(payload.to_string())
         .send()
         .await
         .map_err(|e| e.to_string())?;

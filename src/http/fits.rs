@@ -337,7 +337,12 @@ async fn admit(app: &AppState, tenant: &Arc<str>, headers: &HeaderMap) -> Result
     if *app.shutdown.borrow() {
         return Err(Problem::unavailable("facefit is shutting down", 5));
     }
-    idempotency_key(headers)?;
+    // A retry of a submission the service already holds is answered whatever the load.
+    if let Some(key) = idempotency_key(headers)?
+        && app.store.idempotency_known(tenant, &key).await?
+    {
+        return Ok(());
+    }
     if let Err(wait) = app.limiter.take(tenant) {
         return Err(Problem::new(
             StatusCode::TOO_MANY_REQUESTS,
@@ -387,6 +392,16 @@ pub async fn submit(
     multipart: Result<Multipart, MultipartRejection>,
 ) -> Result<Response, Problem> {
     let limits = &app.config.limits;
+    // Uploads are held in memory while they are checked: bound how many at once.
+    let Ok(_upload) = app.uploads.try_acquire() else {
+        return Err(Problem::unavailable(
+            format!(
+                "{} uploads are being received, the most at once; try again shortly",
+                limits.concurrent_uploads
+            ),
+            2,
+        ));
+    };
     if let Err(problem) = admit(&app, &tenant, &headers).await {
         // Read the body anyway (the body limit bounds it): a client still sending gets
         // this answer, with its Retry-After, rather than a reset connection.
@@ -433,15 +448,6 @@ pub async fn submit(
         })?;
     }
 
-    // Same request and photos → same body hash, whatever the multipart boundary.
-    let mut hasher = Vec::with_capacity(32 * (photos.len() + 1));
-    hasher.extend_from_slice(&sha256(&request_bytes));
-    for (name, bytes) in &photos {
-        hasher.extend_from_slice(&sha256(name.as_bytes()));
-        hasher.extend_from_slice(&sha256(bytes));
-    }
-    let body_hash = sha256(&hasher);
-
     // Every view's photo, and nothing else.
     let mut ordered = Vec::with_capacity(request.views.len());
     for (i, v) in request.views.iter().enumerate() {
@@ -468,15 +474,23 @@ pub async fn submit(
         ..PhotoLimits::default()
     };
     let parts: Vec<String> = request.views.iter().map(|v| v.photo.clone()).collect();
-    let sanitised = tokio::task::spawn_blocking(move || {
-        ordered
+    let (sanitised, body_hash) = tokio::task::spawn_blocking(move || {
+        // Same request and photos → same body hash, whatever the multipart boundary.
+        let mut digests = Vec::with_capacity(32 * (ordered.len() * 2 + 1));
+        digests.extend_from_slice(&sha256(&request_bytes));
+        for (name, bytes) in parts.iter().zip(&ordered) {
+            digests.extend_from_slice(&sha256(name.as_bytes()));
+            digests.extend_from_slice(&sha256(bytes));
+        }
+        let sanitised = ordered
             .iter()
             .enumerate()
             .map(|(i, bytes)| {
                 facefit_core::photo::sanitise(bytes, &photo_limits)
                     .map_err(|e| photo_problem(format!("request.views[{i}].photo"), &parts[i], &e))
             })
-            .collect::<Result<Vec<_>, Problem>>()
+            .collect::<Result<Vec<_>, Problem>>()?;
+        Ok::<_, Problem>((sanitised, sha256(&digests)))
     })
     .await
     .map_err(|e| Problem::internal(&e))??;
@@ -526,19 +540,19 @@ pub async fn submit(
         Ok(Inserted::New) => None,
         Ok(Inserted::Replayed(existing)) => Some(existing),
         Ok(Inserted::Conflict) => {
-            let _ = app.blobs.erase_job(&id);
+            erase_job(&app, &id).await;
             return Err(Problem::invalid(
                 "Idempotency-Key",
                 "this key was used with a different request; use a new key for a new fit",
             ));
         }
         Err(e) => {
-            let _ = app.blobs.erase_job(&id);
+            erase_job(&app, &id).await;
             return Err(e.into());
         }
     };
     if let Some(existing) = existing {
-        let _ = app.blobs.erase_job(&id);
+        erase_job(&app, &id).await;
         let job = app
             .store
             .job(&tenant, &existing)
@@ -558,6 +572,17 @@ pub async fn submit(
         .await?
         .ok_or_else(|| no_such_job(&id))?;
     Ok(job_response(StatusCode::ACCEPTED, &job))
+}
+
+/// Erases a job's files off the reactor (errors are logged).
+async fn erase_job(app: &AppState, id: &str) {
+    let blobs = app.blobs.clone();
+    let job = id.to_string();
+    match tokio::task::spawn_blocking(move || blobs.erase_job(&job)).await {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => tracing::error!(job = %id, error = %e, "erasing a job's files"),
+        Err(e) => tracing::error!(job = %id, error = %e, "erasing a job's files"),
+    }
 }
 
 /// `GET /v1/fits/{id}`.
@@ -704,7 +729,7 @@ pub async fn events(
         app: AppState,
         tenant: Arc<str>,
         id: String,
-        last: Option<(i64, Status, Option<String>, i64)>,
+        last: Option<(Status, Option<String>, i64, i64, bool)>,
         pending: Option<Job>,
         ended: bool,
     }
@@ -737,11 +762,13 @@ pub async fn events(
                 let e = Event::default().event("deleted").data(s.id.clone());
                 return Some((Ok::<_, Infallible>(e), s));
             };
+            // Lease renewals touch `updated_at` every second: not an event.
             let key = (
-                job.updated_at,
                 job.status,
                 job.stage.clone(),
                 (job.fraction * 1000.0) as i64,
+                job.attempts,
+                job.cancel_requested,
             );
             if s.last.as_ref() == Some(&key) {
                 continue;

@@ -22,6 +22,7 @@ use serde::Serialize;
 use tokio::sync::{Notify, watch};
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::sensitive_headers::SetSensitiveRequestHeadersLayer;
+use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 
 use crate::config::Config;
@@ -44,6 +45,8 @@ pub struct App {
     /// Cancel flags of the attempts running in this process, by job id: a cancel request
     /// reaches them at once (other processes' attempts see it at their next heartbeat).
     pub running: Mutex<HashMap<String, Arc<std::sync::atomic::AtomicBool>>>,
+    /// Permits for submissions being received (`limits.concurrent_uploads`).
+    pub uploads: tokio::sync::Semaphore,
     /// The pool fits run on: threads at a lower CPU priority than the HTTP reactor, so
     /// status requests stay fast while every core fits.
     pub fit_pool: rayon::ThreadPool,
@@ -67,6 +70,7 @@ impl App {
 
 pub fn router(state: AppState) -> Router {
     let body_limit = state.config.limits.body_bytes;
+    let timeout = Duration::from_secs_f64(state.config.limits.request_timeout_s);
     Router::new()
         .route(
             "/v1/fits",
@@ -88,6 +92,11 @@ pub fn router(state: AppState) -> Router {
         .route("/api/openapi.yaml", get(openapi))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
+        // Until the response starts (an event stream runs on after it).
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::REQUEST_TIMEOUT,
+            timeout,
+        ))
         .layer(middleware::from_fn(record_request))
         .layer(CatchPanicLayer::custom(panic_problem))
         .layer(TraceLayer::new_for_http())
@@ -216,11 +225,7 @@ async fn openapi() -> Response {
 
 /// `POST /v1/deform`: an elastic edit of the template (`facefit deform`'s document),
 /// answered with the GLB.
-async fn deform(
-    State(app): State<AppState>,
-    _tenant: Tenant,
-    body: Result<Bytes, BytesRejection>,
-) -> Result<Response, Problem> {
+async fn deform(_tenant: Tenant, body: Result<Bytes, BytesRejection>) -> Result<Response, Problem> {
     let body = body.map_err(|e| {
         Problem::new(
             e.status(),
@@ -230,7 +235,7 @@ async fn deform(
         )
     })?;
     let edit: crate::dto::Edit = parse_json(&body, "")?;
-    let glb = run_blocking(&app, move || crate::cli::deform_glb(&edit)).await?;
+    let glb = run_blocking(move || crate::cli::deform_glb(&edit)).await?;
     Ok((
         [(
             header::CONTENT_TYPE,
@@ -241,18 +246,13 @@ async fn deform(
         .into_response())
 }
 
-/// Runs CPU-heavy work on the fit pool, off the reactor; a [`crate::cli::BadInput`] is a
-/// 422 naming its field.
+/// Runs CPU-bound request work (a deformation, the template's facts) on tokio's blocking
+/// threads, off the reactor and not queued behind the fits; a [`crate::cli::BadInput`]
+/// is a 422 naming its field.
 async fn run_blocking<T: Send + 'static>(
-    app: &AppState,
     work: impl FnOnce() -> anyhow::Result<T> + Send + 'static,
 ) -> Result<T, Problem> {
-    let (send, receive) = tokio::sync::oneshot::channel();
-    app.fit_pool.spawn(move || {
-        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(work));
-        let _ = send.send(result.unwrap_or_else(|_| Err(anyhow::anyhow!("the work panicked"))));
-    });
-    match receive.await {
+    match tokio::task::spawn_blocking(work).await {
         Ok(Ok(v)) => Ok(v),
         Ok(Err(e)) => Err(match e.downcast::<crate::cli::BadInput>() {
             Ok(bad) => bad_input(&bad.0),
@@ -316,8 +316,8 @@ struct TemplateInfo {
 }
 
 /// `GET /v1/templates`.
-async fn templates(State(app): State<AppState>, _tenant: Tenant) -> Result<Response, Problem> {
-    let info = run_blocking(&app, || {
+async fn templates(_tenant: Tenant) -> Result<Response, Problem> {
+    let info = run_blocking(|| {
         let (template, _) = facefit_core::deform::default_prepared()?;
         Ok(TemplateInfo {
             name: facefit_core::template::DEFAULT_TEMPLATE_NAME.to_string(),
@@ -338,18 +338,14 @@ async fn templates(State(app): State<AppState>, _tenant: Tenant) -> Result<Respo
 }
 
 /// `GET /v1/landmark-schemes/{name}`: what a front-end needs to draw a guide.
-async fn landmark_scheme(
-    State(app): State<AppState>,
-    _tenant: Tenant,
-    Path(name): Path<String>,
-) -> Result<Response, Problem> {
+async fn landmark_scheme(_tenant: Tenant, Path(name): Path<String>) -> Result<Response, Problem> {
     let Some(scheme) = facefit_core::landmarks::scheme(&name) else {
         return Err(Problem::not_found(format!(
             "no landmark scheme {name:?}; known: {}",
             facefit_core::landmarks::SCHEMES.join(", ")
         )));
     };
-    let doc = run_blocking(&app, move || {
+    let doc = run_blocking(move || {
         let (template, _) = facefit_core::deform::default_prepared()?;
         Ok(serde_json::to_vec(&crate::dto::Scheme::new(
             &scheme, template,

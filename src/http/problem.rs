@@ -105,8 +105,23 @@ impl IntoResponse for Problem {
 }
 
 impl From<crate::storage::StoreError> for Problem {
+    /// A busy database (every connection taken, or locked past the busy timeout) is a
+    /// 503 to retry; anything else is facefit's fault.
     fn from(e: crate::storage::StoreError) -> Problem {
-        Problem::internal(&e)
+        use crate::storage::StoreError;
+        let busy = match &e {
+            StoreError::Db(sqlx::Error::PoolTimedOut) => true,
+            StoreError::Db(sqlx::Error::Database(d)) => {
+                matches!(d.code().as_deref(), Some("5" | "6" | "517" | "262"))
+            }
+            _ => false,
+        };
+        if busy {
+            tracing::warn!(error = %e, "database busy");
+            Problem::unavailable("the database is busy; try again shortly", 1)
+        } else {
+            Problem::internal(&e)
+        }
     }
 }
 

@@ -74,17 +74,28 @@ async fn attempt(app: &AppState, worker: &str, job: Claimed) {
         .unwrap_or_else(|e| e.into_inner())
         .insert(job.id.clone(), cancel.clone());
     run_attempt(app, worker, &job, &cancel).await;
-    app.running
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .remove(&job.id);
+    let mut running = app.running.lock().unwrap_or_else(|e| e.into_inner());
+    // Another attempt of the same job may have registered since (this one lost its lease).
+    if running
+        .get(&job.id)
+        .is_some_and(|c| Arc::ptr_eq(c, &cancel))
+    {
+        running.remove(&job.id);
+    }
+}
+
+/// Runs blocking file work off the reactor; `None` if it panicked.
+async fn blocking<T: Send + 'static>(work: impl FnOnce() -> T + Send + 'static) -> Option<T> {
+    tokio::task::spawn_blocking(work).await.ok()
 }
 
 async fn run_attempt(app: &AppState, worker: &str, job: &Claimed, cancel: &Arc<AtomicBool>) {
     let progress: Arc<Mutex<Option<(String, f64)>>> = Arc::default();
     let out = app.blobs.attempt_dir(&job.id, job.attempt);
     // Attempts that died before publishing left their files: this one starts clean.
-    if let Err(e) = app.blobs.erase_attempts_except(&job.id, None) {
+    let blobs = app.blobs.clone();
+    let id = job.id.clone();
+    if let Some(Err(e)) = blocking(move || blobs.erase_attempts_except(&id, None)).await {
         tracing::warn!(job = %job.id, error = %e, "erasing earlier attempts");
     }
 
@@ -153,16 +164,19 @@ async fn run_attempt(app: &AppState, worker: &str, job: &Claimed, cancel: &Arc<A
             () = sleep_until(deadline), if deadline.is_some() => {
                 // Out of time: give the job back to the queue (another process, or this
                 // one after a restart, runs it again) and leave the fit to be discarded.
+                // (The fit erases its own files when it stops.)
                 cancel.store(true, Ordering::Relaxed);
-                let _ = finish(app, worker, job, Outcome::Released).await;
+                let status = finish(app, worker, job, Outcome::Released).await;
                 tracing::info!(job = %job.id, "shutting down: job released");
-                let _ = app.blobs.erase(&out);
+                if let Some(status) = status.filter(|s| s.is_final()) {
+                    finished(app, &job.id, status).await;
+                }
                 return;
             }
         }
     };
     if lost {
-        let _ = app.blobs.erase(&out);
+        discard(app, &job.id, &out).await;
         return;
     }
     let outcome = match produced {
@@ -186,12 +200,37 @@ async fn run_attempt(app: &AppState, worker: &str, job: &Claimed, cancel: &Arc<A
         }
     };
     let status = finish(app, worker, job, outcome).await;
-    if status != Some(Status::Succeeded) {
-        let _ = app.blobs.erase(&out);
+    match status {
+        None => discard(app, &job.id, &out).await,
+        Some(Status::Succeeded) => {
+            let blobs = app.blobs.clone();
+            let (id, n) = (job.id.clone(), job.attempt);
+            blocking(move || blobs.erase_attempts_except(&id, Some(n))).await;
+        }
+        Some(_) => {
+            let blobs = app.blobs.clone();
+            blocking(move || blobs.erase(&out)).await;
+        }
     }
     if let Some(status) = status.filter(|s| s.is_final()) {
         finished(app, &job.id, status).await;
     }
+}
+
+/// Drops the files of an attempt that lost its job: its own directory, or the whole job
+/// directory when the job was erased (DELETE) while the attempt ran.
+async fn discard(app: &AppState, id: &str, out: &Path) {
+    let erased = matches!(app.store.job_by_id(id).await, Ok(None));
+    let blobs = app.blobs.clone();
+    let (id, out) = (id.to_string(), out.to_path_buf());
+    blocking(move || {
+        if erased {
+            blobs.erase_job(&id)
+        } else {
+            blobs.erase(&out)
+        }
+    })
+    .await;
 }
 
 async fn cancel_requested(app: &AppState, job: &Claimed) -> bool {
@@ -239,39 +278,14 @@ async fn finish(app: &AppState, worker: &str, job: &Claimed, outcome: Outcome) -
     }
 }
 
-/// What a job does once it reached a final status: its webhook is queued and, with the
-/// default retention, its photos are erased.
+/// Clean-up once a job reached a final status (its webhook was queued with the status):
+/// the files of attempts that were not published and, with the default retention, the
+/// photos. The janitor does the same for jobs whose process died before this ran.
 pub async fn finished(app: &AppState, id: &str, status: Status) {
-    let job = match app.store.job_by_id(id).await {
-        Ok(Some(job)) => job,
-        _ => return,
-    };
     if status != Status::Succeeded {
-        let _ = app.blobs.erase_attempts_except(id, None);
-    }
-    let hook = serde_json::from_str::<FitRequest>(&job.request)
-        .ok()
-        .and_then(|r| r.webhook);
-    if let Some(hook) = hook {
-        let event = format!("fit.{}", status.name());
-        let payload = serde_json::json!({
-            "type": event,
-            "timestamp": humantime::format_rfc3339_millis(std::time::SystemTime::now()).to_string(),
-            "data": crate::http::fits::Resource::new(&job),
-        })
-        .to_string();
-        // One message id per job and event: retries and re-queued duplicates share it.
-        let message = format!(
-            "msg_{}",
-            &hex(&crate::storage::sha256(format!("{id}/{event}").as_bytes()))[..24]
-        );
-        if let Err(e) = app
-            .store
-            .enqueue_delivery(&message, id, &hook.url, &hook.secret, &payload)
-            .await
-        {
-            tracing::error!(job = %id, error = %e, "queueing the webhook");
-        }
+        let blobs = app.blobs.clone();
+        let job = id.to_string();
+        blocking(move || blobs.erase_attempts_except(&job, None)).await;
     }
     if app.config.retention.photos_s == 0.0 {
         erase_photos(app, id).await;
@@ -279,13 +293,16 @@ pub async fn finished(app: &AppState, id: &str, status: Status) {
 }
 
 async fn erase_photos(app: &AppState, id: &str) {
-    match app.blobs.erase(&app.blobs.photos_dir(id)) {
-        Ok(()) => {
+    let blobs = app.blobs.clone();
+    let dir = blobs.photos_dir(id);
+    match blocking(move || blobs.erase(&dir)).await {
+        Some(Ok(())) => {
             if let Err(e) = app.store.mark_photos_erased(id).await {
                 tracing::warn!(job = %id, error = %e, "recording erased photos");
             }
         }
-        Err(e) => tracing::error!(job = %id, error = %e, "erasing photos"),
+        Some(Err(e)) => tracing::error!(job = %id, error = %e, "erasing photos"),
+        None => {}
     }
 }
 
@@ -340,10 +357,32 @@ async fn janitor(app: AppState) {
             .store
             .expire_idempotency(now - (r.idempotency_s * 1000.0) as i64)
             .await;
+        sweep_orphans(&app).await;
         tokio::select! {
             () = tokio::time::sleep(Duration::from_secs(30)) => {}
             _ = shutdown.changed() => return,
         }
+    }
+}
+
+/// Erases job directories that have no job row and were not touched for ten leases (or
+/// ten minutes, if longer): what a crash between storing photos and committing the row,
+/// or a worker that died after its job was deleted, left behind.
+async fn sweep_orphans(app: &AppState) {
+    let age = (app.config.lease() * 10).max(Duration::from_secs(600));
+    let blobs = app.blobs.clone();
+    let Some(Ok(candidates)) =
+        blocking(move || blobs.job_dirs_older_than(std::time::SystemTime::now() - age)).await
+    else {
+        return;
+    };
+    let Ok(orphans) = app.store.missing_jobs(&candidates).await else {
+        return;
+    };
+    for id in orphans {
+        tracing::info!(job = %id, "erasing the files of a job with no row");
+        let blobs = app.blobs.clone();
+        blocking(move || blobs.erase_job(&id)).await;
     }
 }
 
@@ -358,7 +397,18 @@ struct Work {
 }
 
 impl Work {
+    /// The fit; on any failure (cancellation included) its files are erased here, after
+    /// the last write, so nothing half-written outlives a stopped attempt.
     fn run(self) -> Produced {
+        let out = self.out.clone();
+        let produced = self.fit();
+        if produced.is_err() {
+            let _ = std::fs::remove_dir_all(&out);
+        }
+        produced
+    }
+
+    fn fit(self) -> Produced {
         let request: FitRequest =
             serde_json::from_str(&self.request).context("the stored request does not parse")?;
         let options = crate::fit::options(&request)?;

@@ -7,6 +7,8 @@
 //!              │
 //!              ▼        claim (attempt n+1)
 //!   ┌────▶ queued ───────────────────────▶ running ──── succeed ─────▶ succeeded
+//!   │        │                              │ │ │      (canceled instead if a cancel
+//!   │        │                              │ │ │       request arrived meanwhile)
 //!   │        │  ▲                           │ │ │
 //!   │ cancel │  └── retry (transient error, │ │ └── fail (bad input, or
 //!   │        │      lease expired, released)│ │        attempts exhausted) ─▶ failed
@@ -97,7 +99,8 @@ pub enum Event {
 pub struct Facts {
     /// The client asked to cancel (a running job finishes its stage first).
     pub cancel_requested: bool,
-    /// The attempts so far reached the configured maximum.
+    /// The attempts so far (not counting those given back at shutdown) reached the
+    /// configured maximum.
     pub attempts_exhausted: bool,
 }
 
@@ -109,7 +112,13 @@ pub fn next(from: Status, event: Event, facts: Facts) -> Option<Status> {
     match (from, event) {
         (S::Queued, E::Claim) => Some(S::Running),
         (S::Queued, E::CancelRequested) => Some(S::Canceled),
-        (S::Running, E::Succeed) => Some(S::Succeeded),
+        // A cancel that arrived after the last stage boundary still wins: the files are
+        // discarded rather than published.
+        (S::Running, E::Succeed) => Some(if facts.cancel_requested {
+            S::Canceled
+        } else {
+            S::Succeeded
+        }),
         (S::Running, E::BadInput) => Some(S::Failed),
         (S::Running, E::CancelObserved) => Some(S::Canceled),
         // Cancelling a running job only raises the flag; the worker stops at the next
@@ -172,9 +181,9 @@ mod tests {
                     if to == Some(Status::Succeeded) {
                         assert_eq!((s, e), (Status::Running, Event::Succeed));
                     }
-                    // Once cancel is requested, only success (the result was already
-                    // published) or cancellation can end the job.
-                    if f.cancel_requested && s == Status::Running && e != Event::Succeed {
+                    // Once cancel is requested, only cancellation (or a failure of the
+                    // input) can end the job.
+                    if f.cancel_requested && s == Status::Running {
                         assert!(
                             matches!(to, None | Some(Status::Running | Status::Canceled))
                                 || e == Event::BadInput,

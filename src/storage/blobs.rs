@@ -85,6 +85,25 @@ impl Blobs {
     }
 }
 
+impl Blobs {
+    /// Job directories last modified before `before` (orphan candidates: a crash between
+    /// storing photos and committing the row, or a worker that died after a DELETE).
+    pub fn job_dirs_older_than(&self, before: std::time::SystemTime) -> io::Result<Vec<String>> {
+        let mut out = Vec::new();
+        for entry in std::fs::read_dir(self.root.join("jobs"))? {
+            let entry = entry?;
+            let modified = entry.metadata()?.modified()?;
+            if let Some(name) = entry.file_name().to_str()
+                && modified < before
+                && is_safe_name(name)
+            {
+                out.push(name.to_string());
+            }
+        }
+        Ok(out)
+    }
+}
+
 /// Ids and file names facefit generates itself: `[A-Za-z0-9_.-]`, no leading dot.
 pub fn is_safe_name(name: &str) -> bool {
     !name.is_empty()

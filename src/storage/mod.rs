@@ -63,6 +63,7 @@ const SCHEMA: &[&str] = &[
         finished_at INTEGER,
         run_after INTEGER NOT NULL,
         attempts INTEGER NOT NULL DEFAULT 0,
+        releases INTEGER NOT NULL DEFAULT 0,
         lease_owner TEXT,
         lease_expires_at INTEGER,
         cancel_requested INTEGER NOT NULL DEFAULT 0,
@@ -97,7 +98,8 @@ const SCHEMA: &[&str] = &[
         job_id TEXT NOT NULL,
         url TEXT NOT NULL,
         secret TEXT NOT NULL,
-        payload TEXT NOT NULL,
+        event TEXT NOT NULL,
+        payload TEXT,
         attempts INTEGER NOT NULL DEFAULT 0,
         next_attempt_at INTEGER NOT NULL,
         state TEXT NOT NULL,
@@ -121,7 +123,6 @@ pub type Result<T> = std::result::Result<T, StoreError>;
 pub struct Job {
     pub id: String,
     pub status: Status,
-    pub request: String,
     pub created_at: i64,
     pub updated_at: i64,
     pub started_at: Option<i64>,
@@ -142,7 +143,7 @@ pub struct Job {
 macro_rules! select_job {
     ($rest:literal) => {
         concat!(
-            "SELECT id, status, request, created_at, updated_at, started_at, ",
+            "SELECT id, status, created_at, updated_at, started_at, ",
             "finished_at, attempts, cancel_requested, stage, fraction, error, ",
             "result_attempt, result_files, photos_erased FROM jobs ",
             $rest
@@ -156,7 +157,6 @@ impl Job {
         Ok(Job {
             id: row.try_get("id")?,
             status: Status::from_str(&status).map_err(StoreError::Corrupt)?,
-            request: row.try_get("request")?,
             created_at: row.try_get("created_at")?,
             updated_at: row.try_get("updated_at")?,
             started_at: row.try_get("started_at")?,
@@ -216,7 +216,10 @@ pub struct Delivery {
     pub job_id: String,
     pub url: String,
     pub secret: String,
-    pub payload: String,
+    /// `fit.succeeded`, `fit.failed` or `fit.canceled`.
+    pub event: String,
+    /// The body, once built (at the first attempt).
+    pub payload: Option<String>,
     pub attempts: i64,
 }
 
@@ -423,7 +426,7 @@ impl Store {
         let now = now_ms();
         let mut tx = self.begin().await?;
         let rows = sqlx::query(
-            "SELECT id, attempts, cancel_requested FROM jobs
+            "SELECT id, attempts, cancel_requested, releases FROM jobs
              WHERE status = 'running' AND lease_expires_at < ?",
         )
         .bind(now)
@@ -433,9 +436,10 @@ impl Store {
         for row in rows {
             let id: String = row.try_get(0)?;
             let attempts: i64 = row.try_get(1)?;
+            let releases: i64 = row.try_get(3)?;
             let facts = Facts {
                 cancel_requested: row.try_get::<i64, _>(2)? != 0,
-                attempts_exhausted: attempts >= i64::from(max_attempts),
+                attempts_exhausted: attempts - releases >= i64::from(max_attempts),
             };
             let to = state::next(Status::Running, Event::LeaseExpired, facts)
                 .expect("a running job's lease can expire");
@@ -563,7 +567,7 @@ impl Store {
         let now = now_ms();
         let mut tx = self.begin().await?;
         let row = sqlx::query(
-            "SELECT cancel_requested FROM jobs
+            "SELECT cancel_requested, releases FROM jobs
              WHERE id = ? AND status = 'running' AND lease_owner = ? AND attempts = ?",
         )
         .bind(id)
@@ -574,9 +578,10 @@ impl Store {
         let Some(row) = row else {
             return Ok(None);
         };
+        let releases: i64 = row.try_get(1)?;
         let facts = Facts {
             cancel_requested: row.try_get::<i64, _>(0)? != 0,
-            attempts_exhausted: attempt >= i64::from(max_attempts),
+            attempts_exhausted: attempt - releases >= i64::from(max_attempts),
         };
         let (event, problem, label) = match outcome {
             Outcome::Succeeded { .. } => (Event::Succeed, None, "succeeded"),
@@ -590,7 +595,7 @@ impl Store {
         let to = state::next(Status::Running, event, facts).expect("a running job can end");
         let problem = if to == Status::Queued { None } else { problem };
         transition(&mut tx, id, Status::Running, to, problem, now).await?;
-        if let Outcome::Succeeded { files } = outcome {
+        if let (Outcome::Succeeded { files }, Status::Succeeded) = (outcome, to) {
             let files = serde_json::to_string(files).expect("strings serialise");
             sqlx::query(
                 "UPDATE jobs SET result_attempt = ?, result_files = ?, stage = NULL, fraction = 1
@@ -611,8 +616,9 @@ impl Store {
                 .await?;
         }
         if event == Event::Released {
-            // A released attempt did not fail: it does not count against the job.
-            sqlx::query("UPDATE jobs SET attempts = attempts - 1 WHERE id = ?")
+            // A released attempt did not fail: it does not count against the job (its
+            // number is not reused: attempt numbers name attempt directories).
+            sqlx::query("UPDATE jobs SET releases = releases + 1 WHERE id = ?")
                 .bind(id)
                 .execute(&mut *tx)
                 .await?;
@@ -714,6 +720,33 @@ impl Store {
             .collect()
     }
 
+    /// Which of `ids` have no job row (for the orphan sweep).
+    pub async fn missing_jobs(&self, ids: &[String]) -> Result<Vec<String>> {
+        let mut missing = Vec::new();
+        for id in ids {
+            let row = sqlx::query("SELECT 1 FROM jobs WHERE id = ?")
+                .bind(id)
+                .fetch_optional(&self.read)
+                .await?;
+            if row.is_none() {
+                missing.push(id.clone());
+            }
+        }
+        Ok(missing)
+    }
+
+    /// Whether `tenant` used the idempotency key `key` (a replay skips the rate limits).
+    pub async fn idempotency_known(&self, tenant: &str, key: &str) -> Result<bool> {
+        Ok(
+            sqlx::query("SELECT 1 FROM idempotency WHERE tenant = ? AND key = ?")
+                .bind(tenant)
+                .bind(key)
+                .fetch_optional(&self.read)
+                .await?
+                .is_some(),
+        )
+    }
+
     /// Forgets idempotency keys older than `before`.
     pub async fn expire_idempotency(&self, before: i64) -> Result<u64> {
         Ok(sqlx::query("DELETE FROM idempotency WHERE created_at < ?")
@@ -725,34 +758,19 @@ impl Store {
 
     // ── webhooks ───────────────────────────────────────────────────────────────────
 
-    /// Queues a webhook delivery (once per job and event: the id is derived from both).
-    pub async fn enqueue_delivery(
-        &self,
-        id: &str,
-        job_id: &str,
-        url: &str,
-        secret: &str,
-        payload: &str,
-    ) -> Result<()> {
-        sqlx::query(
-            "INSERT OR IGNORE INTO webhook_deliveries
-               (id, job_id, url, secret, payload, next_attempt_at, state)
-             VALUES (?, ?, ?, ?, ?, ?, 'pending')",
-        )
-        .bind(id)
-        .bind(job_id)
-        .bind(url)
-        .bind(secret)
-        .bind(payload)
-        .bind(now_ms())
-        .execute(&self.write)
-        .await?;
+    /// Records the body of a delivery, built at its first attempt (retries resend it).
+    pub async fn set_payload(&self, id: &str, payload: &str) -> Result<()> {
+        sqlx::query("UPDATE webhook_deliveries SET payload = ? WHERE id = ? AND payload IS NULL")
+            .bind(payload)
+            .bind(id)
+            .execute(&self.write)
+            .await?;
         Ok(())
     }
 
     pub async fn due_deliveries(&self, limit: i64) -> Result<Vec<Delivery>> {
         let rows = sqlx::query(
-            "SELECT id, job_id, url, secret, payload, attempts FROM webhook_deliveries
+            "SELECT id, job_id, url, secret, event, payload, attempts FROM webhook_deliveries
              WHERE state = 'pending' AND next_attempt_at <= ? ORDER BY next_attempt_at LIMIT ?",
         )
         .bind(now_ms())
@@ -766,8 +784,9 @@ impl Store {
                     job_id: r.try_get(1)?,
                     url: r.try_get(2)?,
                     secret: r.try_get(3)?,
-                    payload: r.try_get(4)?,
-                    attempts: r.try_get(5)?,
+                    event: r.try_get(4)?,
+                    payload: r.try_get(5)?,
+                    attempts: r.try_get(6)?,
                 })
             })
             .collect()
@@ -835,5 +854,28 @@ async fn transition(
     .bind(from.name())
     .execute(&mut **tx)
     .await?;
+    if to.is_final() {
+        // The webhook event is queued in the same transaction as the status it
+        // announces (an outbox): a crash cannot lose it. Its body is built when it is
+        // first delivered. One message id per job and event.
+        let event = format!("fit.{}", to.name());
+        let message = format!(
+            "msg_{}",
+            &hex(&sha256(format!("{id}/{event}").as_bytes()))[..24]
+        );
+        sqlx::query(
+            "INSERT OR IGNORE INTO webhook_deliveries
+               (id, job_id, url, secret, event, next_attempt_at, state)
+             SELECT ?, id, json_extract(request, '$.webhook.url'),
+                    json_extract(request, '$.webhook.secret'), ?, ?, 'pending'
+             FROM jobs WHERE id = ? AND json_extract(request, '$.webhook.url') IS NOT NULL",
+        )
+        .bind(&message)
+        .bind(&event)
+        .bind(now)
+        .bind(id)
+        .execute(&mut **tx)
+        .await?;
+    }
     Ok(())
 }
