@@ -24,7 +24,10 @@ paths:
         view's. The job is queued and answered at once with 202; follow it with `GET`
         on `Location`, or its `events`. With `Idempotency-Key`, a repeat of the same key
         and body within 24 hours answers the existing job (202, `Idempotent-Replayed:
-        true`); the same key with a different body is a 422.
+        true`), whatever the rate limits; the same key with a different body is a 422.
+        Photos are decoded and re-encoded before they are stored (no EXIF, XMP or ICC
+        data is kept; the EXIF focal length is copied into the stored request) and erased
+        when the job ends (configurable).
       parameters:
         - name: Idempotency-Key
           in: header
@@ -84,6 +87,8 @@ paths:
           $ref: "#/components/responses/UnsupportedMediaType"
         "422":
           $ref: "#/components/responses/Unprocessable"
+        "408":
+          $ref: "#/components/responses/RequestTimeout"
         "429":
           $ref: "#/components/responses/TooManyRequests"
         "503":
@@ -974,8 +979,16 @@ components:
         application/problem+json:
           schema:
             $ref: "#/components/schemas/Problem"
+    RequestTimeout:
+      description: The request (an upload, included) was not received and answered within
+        `limits.request_timeout_s` (120 s by default).
+      content:
+        application/problem+json:
+          schema:
+            $ref: "#/components/schemas/Problem"
     Unavailable:
-      description: facefit is shutting down, its queue is full or its database does not answer.
+      description: facefit is shutting down, its queue is full, it is receiving as many
+        uploads as it accepts at once, or its database is busy.
       headers:
         Retry-After:
           $ref: "#/components/headers/RetryAfter"

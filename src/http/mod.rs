@@ -22,7 +22,6 @@ use serde::Serialize;
 use tokio::sync::{Notify, watch};
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::sensitive_headers::SetSensitiveRequestHeadersLayer;
-use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 
 use crate::config::Config;
@@ -92,11 +91,7 @@ pub fn router(state: AppState) -> Router {
         .route("/api/openapi.yaml", get(openapi))
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
-        // Until the response starts (an event stream runs on after it).
-        .layer(TimeoutLayer::with_status_code(
-            StatusCode::REQUEST_TIMEOUT,
-            timeout,
-        ))
+        .layer(middleware::from_fn_with_state(timeout, deadline))
         .layer(middleware::from_fn(record_request))
         .layer(CatchPanicLayer::custom(panic_problem))
         .layer(TraceLayer::new_for_http())
@@ -155,6 +150,24 @@ async fn record_request(request: Request, next: Next) -> Response {
     metrics::histogram!("facefit_http_request_duration_seconds", &labels[..2])
         .record(start.elapsed().as_secs_f64());
     response
+}
+
+/// Answers 408 when a request (its upload included) is not answered in time; counted
+/// until the response starts, so an event stream runs on after it.
+async fn deadline(State(limit): State<Duration>, request: Request, next: Next) -> Response {
+    match tokio::time::timeout(limit, next.run(request)).await {
+        Ok(response) => response,
+        Err(_) => Problem::new(
+            StatusCode::REQUEST_TIMEOUT,
+            "timeout",
+            "Request timeout",
+            format!(
+                "the request was not received and answered within {} s",
+                limit.as_secs_f64()
+            ),
+        )
+        .into_response(),
+    }
 }
 
 fn panic_problem(_: Box<dyn std::any::Any + Send + 'static>) -> Response {
