@@ -143,6 +143,8 @@ paths:
             application/json:
               schema:
                 $ref: "#/components/schemas/FitJob"
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "404":
@@ -153,6 +155,8 @@ paths:
       responses:
         "204":
           description: Erased.
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "404":
@@ -181,6 +185,8 @@ paths:
             application/json:
               schema:
                 $ref: "#/components/schemas/FitJob"
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "404":
@@ -221,6 +227,8 @@ paths:
                       data:
                         type: string
                         description: The job id.
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "404":
@@ -239,6 +247,8 @@ paths:
               schema:
                 type: string
                 format: binary
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "404":
@@ -259,6 +269,8 @@ paths:
               schema:
                 type: string
                 format: binary
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "404":
@@ -279,6 +291,8 @@ paths:
               schema:
                 type: string
                 format: binary
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "404":
@@ -298,6 +312,8 @@ paths:
             application/json:
               schema:
                 $ref: "#/components/schemas/FitReport"
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "404":
@@ -325,6 +341,8 @@ paths:
               schema:
                 type: string
                 format: binary
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "404":
@@ -396,6 +414,8 @@ paths:
             application/json:
               schema:
                 $ref: "#/components/schemas/Scheme"
+        "400":
+          $ref: "#/components/responses/BadRequest"
         "401":
           $ref: "#/components/responses/Unauthorized"
         "404":
@@ -920,7 +940,7 @@ components:
         minimum: 1
   responses:
     BadRequest:
-      description: The body could not be read (a malformed multipart body).
+      description: The request could not be read (a malformed multipart body, or a path segment that is not valid percent-encoded UTF-8).
       content:
         application/problem+json:
           schema:

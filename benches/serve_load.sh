@@ -39,11 +39,23 @@ submit() {
     curl -fsS -H "$auth" "${parts[@]}" "$url/v1/fits" | python3 -c 'import json,sys; print(json.load(sys.stdin)["id"])'
 }
 status() { curl -fsS -H "$auth" "$url/v1/fits/$1" | python3 -c 'import json,sys; print(json.load(sys.stdin)["status"])'; }
+# Waits until every job given has succeeded: one Python process polling every 50 ms
+# (a process per poll would itself eat a good part of a core).
 wait_all() {
-    local id
-    for id in "$@"; do
-        while [[ "$(status "$id")" != succeeded ]]; do sleep 0.05; done
-    done
+    python3 - "$url" "$key" "$@" <<'PY'
+import json, sys, time, urllib.request
+url, key, ids = sys.argv[1], sys.argv[2], sys.argv[3:]
+pending = set(ids)
+while pending:
+    for i in list(pending):
+        req = urllib.request.Request(f"{url}/v1/fits/{i}", headers={"Authorization": f"Bearer {key}"})
+        status = json.load(urllib.request.urlopen(req))["status"]
+        if status == "succeeded":
+            pending.discard(i)
+        elif status in ("failed", "canceled"):
+            sys.exit(f"job {i} {status}")
+    time.sleep(0.05)
+PY
 }
 now() { python3 -c 'import time; print(time.time())'; }
 

@@ -618,6 +618,15 @@ async fn requests_without_a_valid_key_are_refused() {
     }
     let r = http.get(server.url("/nope")).send().await.unwrap();
     assert_eq!(r.status(), StatusCode::NOT_FOUND);
+    // Even the framework's own rejections are problem documents.
+    let r = http
+        .get(server.url("/v1/fits/%ff"))
+        .bearer_auth(&key)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), StatusCode::BAD_REQUEST);
+    assert_eq!(r.headers()["content-type"], "application/problem+json");
     let r = http.put(server.url("/v1/fits")).send().await.unwrap();
     assert_eq!(r.status(), StatusCode::METHOD_NOT_ALLOWED);
 }

@@ -92,6 +92,7 @@ pub fn router(state: AppState) -> Router {
         .fallback(not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(middleware::from_fn_with_state(timeout, deadline))
+        .layer(middleware::from_fn(problems_only))
         .layer(middleware::from_fn(record_request))
         .layer(CatchPanicLayer::custom(panic_problem))
         .layer(TraceLayer::new_for_http())
@@ -168,6 +169,50 @@ async fn deadline(State(limit): State<Duration>, request: Request, next: Next) -
         )
         .into_response(),
     }
+}
+
+/// Turns the few error responses not written as problems (the framework's own
+/// rejections, e.g. a path segment that is not valid percent-encoded UTF-8) into problem
+/// documents, so every error the API returns is `application/problem+json`.
+async fn problems_only(request: Request, next: Next) -> Response {
+    let response = next.run(request).await;
+    let status = response.status();
+    let is_problem = response
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|c| c.as_bytes().starts_with(b"application/problem+json"));
+    if !(status.is_client_error() || status.is_server_error()) || is_problem {
+        return response;
+    }
+    let (parts, body) = response.into_parts();
+    let text = axum::body::to_bytes(body, 64 * 1024)
+        .await
+        .unwrap_or_default();
+    let detail = String::from_utf8_lossy(&text).trim().to_string();
+    let mut problem = Problem::new(
+        status,
+        "invalid-request",
+        status.canonical_reason().unwrap_or("Error"),
+        if detail.is_empty() {
+            status.to_string()
+        } else {
+            detail
+        },
+    );
+    if let Some(s) = parts
+        .headers
+        .get(header::RETRY_AFTER)
+        .and_then(|v| v.to_str().ok()?.parse().ok())
+    {
+        problem = problem.retry_after(s);
+    }
+    let mut out = problem.into_response();
+    for (name, value) in &parts.headers {
+        if name != header::CONTENT_TYPE && name != header::CONTENT_LENGTH {
+            out.headers_mut().insert(name.clone(), value.clone());
+        }
+    }
+    out
 }
 
 fn panic_problem(_: Box<dyn std::any::Any + Send + 'static>) -> Response {

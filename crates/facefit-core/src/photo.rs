@@ -550,11 +550,12 @@ pub fn encode_jpeg(image: &LinearRgb, quality: u8) -> Vec<u8> {
     out
 }
 
-/// A sanitised copy of an uploaded photo, re-encoded from its decoded, upright pixels so
-/// that no EXIF (GPS, camera serial, time), XMP, IPTC or ICC data survives. A JPEG stays a
-/// JPEG (quality 92, so a copy of a copy slowly loses detail); a PNG stays a lossless PNG
-/// with its own sample format (16-bit, greyscale and alpha are kept). The copy needs no
-/// orientation tag: its pixels are already upright.
+/// A sanitised copy of an uploaded photo in which no EXIF (GPS, camera serial, time), XMP,
+/// IPTC or ICC data survives. An upright JPEG keeps its compressed data byte for byte
+/// (only metadata segments are dropped); a rotated JPEG is re-encoded from its upright
+/// pixels (quality 92); a PNG is re-encoded losslessly with its own sample format
+/// (16-bit, greyscale and alpha are kept). The copy needs no orientation tag: its pixels
+/// are upright.
 pub fn strip_metadata(bytes: &[u8], limits: &PhotoLimits) -> Result<Vec<u8>, PhotoError> {
     sanitise(bytes, limits).map(|s| s.bytes)
 }
@@ -574,10 +575,28 @@ pub struct Sanitised {
     pub warnings: Vec<PhotoWarning>,
 }
 
-/// Checks and decodes an upload, as [`decode`], and re-encodes it without metadata, as
-/// [`strip_metadata`]; what a service stores in place of the upload.
+/// Checks and decodes an upload, as [`decode`], and returns a copy without metadata, as
+/// [`strip_metadata`]; what a service stores in place of the upload. An upright JPEG
+/// (no EXIF orientation, or 1; not CMYK) is copied losslessly with its metadata segments dropped
+/// ([`strip_jpeg_segments`]); other photos are re-encoded from their upright pixels.
 pub fn sanitise(bytes: &[u8], limits: &PhotoLimits) -> Result<Sanitised, PhotoError> {
     let upright = decode_upright(bytes, limits)?;
+    let sanitised = |bytes: Vec<u8>, upright: Upright| Sanitised {
+        bytes,
+        format: upright.format,
+        width: upright.image.width(),
+        height: upright.image.height(),
+        metadata: upright.metadata,
+        warnings: upright.warnings,
+    };
+    // CMYK JPEGs are re-encoded as RGB too, so a viewer shows the colours the fit saw.
+    if upright.format == PhotoFormat::Jpeg
+        && matches!(upright.metadata.orientation, None | Some(1))
+        && !upright.warnings.contains(&PhotoWarning::Cmyk)
+        && let Some(clean) = strip_jpeg_segments(bytes)
+    {
+        return Ok(sanitised(clean, upright));
+    }
     let mut out = Vec::new();
     let written = match upright.format {
         PhotoFormat::Png => upright.image.write_with_encoder(PngEncoder::new(&mut out)),
@@ -586,14 +605,58 @@ pub fn sanitise(bytes: &[u8], limits: &PhotoLimits) -> Result<Sanitised, PhotoEr
             .write_with_encoder(JpegEncoder::new_with_quality(&mut out, 92)),
     };
     written.map_err(|e| PhotoError::Encode(e.to_string()))?;
-    Ok(Sanitised {
-        bytes: out,
-        format: upright.format,
-        width: upright.image.width(),
-        height: upright.image.height(),
-        metadata: upright.metadata,
-        warnings: upright.warnings,
-    })
+    Ok(sanitised(out, upright))
+}
+
+/// A JPEG with every metadata segment dropped and everything else copied byte for byte:
+/// APP1–APP13 and APP15 (EXIF, XMP, ICC, MPF, IPTC/Photoshop, vendor data) and comments
+/// go, as does anything after the end-of-image marker; APP0 (JFIF: density only) and
+/// APP14 (Adobe: the colour transform the decoder needs) stay. `None` if the marker
+/// structure is not the one [`jpeg_is_complete`] accepts.
+pub fn strip_jpeg_segments(b: &[u8]) -> Option<Vec<u8>> {
+    if b.get(..2) != Some(&[0xFF, 0xD8][..]) {
+        return None;
+    }
+    let mut out = Vec::with_capacity(b.len());
+    out.extend_from_slice(&b[..2]);
+    let mut i = 2;
+    while i + 1 < b.len() {
+        if b[i] != 0xFF {
+            return None;
+        }
+        let marker = b[i + 1];
+        match marker {
+            0xFF => i += 1,
+            0xD9 => {
+                out.extend_from_slice(&b[i..i + 2]);
+                return Some(out);
+            }
+            0x01 | 0xD0..=0xD7 => {
+                out.extend_from_slice(&b[i..i + 2]);
+                i += 2;
+            }
+            _ => {
+                let len = b.get(i + 2..i + 4)?;
+                let end = i + 2 + usize::from(u16::from_be_bytes([len[0], len[1]]));
+                let segment = b.get(i..end)?;
+                let metadata = matches!(marker, 0xE1..=0xED | 0xEF | 0xFE);
+                if !metadata {
+                    out.extend_from_slice(segment);
+                }
+                i = end;
+                if marker == 0xDA {
+                    let start = i;
+                    while i + 1 < b.len()
+                        && !(b[i] == 0xFF && b[i + 1] != 0 && !(0xD0..=0xD7).contains(&b[i + 1]))
+                    {
+                        i += 1;
+                    }
+                    out.extend_from_slice(&b[start..i]);
+                }
+            }
+        }
+    }
+    None
 }
 
 /// A decoded photo in the file's own sample format, orientation applied.

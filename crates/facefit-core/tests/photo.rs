@@ -1140,3 +1140,24 @@ fn a_truncated_jpeg_is_corrupt_wherever_it_is_cut() {
         }
     }
 }
+
+#[test]
+fn an_upright_jpeg_is_stripped_losslessly_and_keeps_its_compressed_data() {
+    let jpeg = jpeg_of(&smooth_rgb(96, 64).into(), 90);
+    let tagged = with_exif(&jpeg, &identifying_fields(1));
+    let mut tagged = tagged;
+    tagged.extend_from_slice(b"trailer: serial 1234");
+    let clean = facefit_core::photo::sanitise(&tagged, &PhotoLimits::default()).unwrap();
+    assert_eq!(
+        clean.metadata.make.as_deref(),
+        Some("Acme"),
+        "read from the original"
+    );
+    for needle in [&b"Exif"[..], b"Acme", b"serial"] {
+        assert!(!clean.bytes.windows(needle.len()).any(|w| w == needle));
+    }
+    // The encoder's own file (no metadata) is exactly what remains.
+    assert_eq!(clean.bytes, jpeg);
+    assert_eq!(decoded(&clean.bytes).image, decoded(&tagged).image);
+    assert_eq!((clean.width, clean.height), (96, 64));
+}
