@@ -38,7 +38,6 @@ submit() {
     done
     curl -fsS -H "$auth" "${parts[@]}" "$url/v1/fits" | python3 -c 'import json,sys; print(json.load(sys.stdin)["id"])'
 }
-status() { curl -fsS -H "$auth" "$url/v1/fits/$1" | python3 -c 'import json,sys; print(json.load(sys.stdin)["status"])'; }
 # Waits until every job given has succeeded: one Python process polling every 50 ms
 # (a process per poll would itself eat a good part of a core).
 wait_all() {

@@ -15,6 +15,12 @@ mod webhook;
 
 use std::process::ExitCode;
 
+/// mimalloc keeps and reuses the large buffers a fit allocates (textures, rasters),
+/// where the system allocator maps and unmaps them per use: measured on the sample
+/// subject, it removes most of the page-fault system time of a fit.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn main() -> ExitCode {
     cli::run()
 }

@@ -52,12 +52,21 @@ async fn serve(config: Config) -> anyhow::Result<()> {
         .context("metrics buckets")?
         .install_recorder()
         .context("installing the metrics recorder")?;
-    let fit_pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(config.worker_count())
-        .thread_name(|i| format!("facefit-fit-{i}"))
-        .start_handler(|_| crate::jobs::lower_thread_priority())
-        .build()
-        .context("starting the fit pool")?;
+    // One pool per worker, each as wide as the machine: a fit's parallel stages use
+    // every core, and two fits never share a pool (rayon's work stealing across
+    // unrelated jobs lets one fit's wait run inside another's work, which stalled fits
+    // for seconds in a shared pool).
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let fit_pools = (0..config.worker_count())
+        .map(|w| {
+            rayon::ThreadPoolBuilder::new()
+                .num_threads(cores)
+                .thread_name(move |i| format!("facefit-fit-{w}-{i}"))
+                .start_handler(|_| crate::jobs::lower_thread_priority())
+                .build()
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .context("starting the fit pools")?;
 
     let listener = tokio::net::TcpListener::bind(config.listen)
         .await
@@ -77,7 +86,7 @@ async fn serve(config: Config) -> anyhow::Result<()> {
         wake: Notify::new(),
         shutdown,
         metrics,
-        fit_pool,
+        fit_pools,
         config,
     });
 

@@ -46,9 +46,9 @@ pub struct App {
     pub running: Mutex<HashMap<String, Arc<std::sync::atomic::AtomicBool>>>,
     /// Permits for submissions being received (`limits.concurrent_uploads`).
     pub uploads: tokio::sync::Semaphore,
-    /// The pool fits run on: threads at a lower CPU priority than the HTTP reactor, so
-    /// status requests stay fast while every core fits.
-    pub fit_pool: rayon::ThreadPool,
+    /// The pools fits run on, one per worker: threads at a lower CPU priority than the
+    /// HTTP reactor, so status requests stay fast while every core fits.
+    pub fit_pools: Vec<rayon::ThreadPool>,
 }
 
 pub type AppState = Arc<App>;

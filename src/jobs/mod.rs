@@ -29,7 +29,7 @@ pub fn spawn(app: &AppState) -> Vec<tokio::task::JoinHandle<()>> {
     let mut tasks: Vec<_> = (0..app.config.worker_count())
         .map(|i| {
             let name = format!("{}-{process}-{i}", std::process::id());
-            tokio::spawn(worker(app.clone(), name))
+            tokio::spawn(worker(app.clone(), name, i))
         })
         .collect();
     tasks.push(tokio::spawn(reaper(app.clone())));
@@ -37,7 +37,7 @@ pub fn spawn(app: &AppState) -> Vec<tokio::task::JoinHandle<()>> {
     tasks
 }
 
-async fn worker(app: AppState, name: String) {
+async fn worker(app: AppState, name: String, pool: usize) {
     let mut shutdown = app.shutdown.clone();
     loop {
         if *shutdown.borrow() {
@@ -46,7 +46,7 @@ async fn worker(app: AppState, name: String) {
         match app.store.claim(&name, app.config.lease()).await {
             Ok(Some(job)) => {
                 tracing::info!(job = %job.id, attempt = job.attempt, worker = %name, "fit started");
-                attempt(&app, &name, job).await;
+                attempt(&app, &name, job, pool).await;
             }
             Ok(None) => {
                 tokio::select! {
@@ -67,13 +67,13 @@ async fn worker(app: AppState, name: String) {
 type Produced = Result<Vec<String>, RunError>;
 
 /// Runs one attempt of a claimed job to its end.
-async fn attempt(app: &AppState, worker: &str, job: Claimed) {
+async fn attempt(app: &AppState, worker: &str, job: Claimed, pool: usize) {
     let cancel = Arc::new(AtomicBool::new(false));
     app.running
         .lock()
         .unwrap_or_else(|e| e.into_inner())
         .insert(job.id.clone(), cancel.clone());
-    run_attempt(app, worker, &job, &cancel).await;
+    run_attempt(app, worker, &job, &cancel, pool).await;
     let mut running = app.running.lock().unwrap_or_else(|e| e.into_inner());
     // Another attempt of the same job may have registered since (this one lost its lease).
     if running
@@ -89,7 +89,13 @@ async fn blocking<T: Send + 'static>(work: impl FnOnce() -> T + Send + 'static) 
     tokio::task::spawn_blocking(work).await.ok()
 }
 
-async fn run_attempt(app: &AppState, worker: &str, job: &Claimed, cancel: &Arc<AtomicBool>) {
+async fn run_attempt(
+    app: &AppState,
+    worker: &str,
+    job: &Claimed,
+    cancel: &Arc<AtomicBool>,
+    pool: usize,
+) {
     let progress: Arc<Mutex<Option<(String, f64)>>> = Arc::default();
     let out = app.blobs.attempt_dir(&job.id, job.attempt);
     // Attempts that died before publishing left their files: this one starts clean.
@@ -113,7 +119,7 @@ async fn run_attempt(app: &AppState, worker: &str, job: &Claimed, cancel: &Arc<A
             cancel: cancel.clone(),
             progress: progress.clone(),
         };
-        app.fit_pool.spawn(move || {
+        app.fit_pools[pool].spawn(move || {
             let produced = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| work.run()))
                 .unwrap_or_else(|panic| {
                     let what = panic

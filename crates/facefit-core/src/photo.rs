@@ -538,16 +538,23 @@ fn check_pixel_count(image: &LinearRgb) {
 /// As [`encode_png`].
 pub fn encode_jpeg(image: &LinearRgb, quality: u8) -> Vec<u8> {
     check_pixel_count(image);
+    encode_rgb8_jpeg(&image.to_srgb8(), image.width, image.height, quality)
+        .expect("a non-empty RGB8 image within JPEG's 65535-pixel sides always encodes")
+}
+
+/// Baseline JPEG of 8-bit sRGB pixels with jpeg-encoder (4:2:0 chroma, no metadata).
+fn encode_rgb8_jpeg(rgb: &[u8], width: u32, height: u32, quality: u8) -> Result<Vec<u8>, String> {
+    let (w, h) = (
+        u16::try_from(width).map_err(|_| format!("width {width} exceeds 65535"))?,
+        u16::try_from(height).map_err(|_| format!("height {height} exceeds 65535"))?,
+    );
     let mut out = Vec::new();
-    JpegEncoder::new_with_quality(&mut out, quality.clamp(1, 100))
-        .write_image(
-            &image.to_srgb8(),
-            image.width,
-            image.height,
-            ExtendedColorType::Rgb8,
-        )
-        .expect("a non-empty RGB8 image always encodes as JPEG");
-    out
+    let mut encoder = jpeg_encoder::Encoder::new(&mut out, quality.clamp(1, 100));
+    encoder.set_sampling_factor(jpeg_encoder::SamplingFactor::F_2_2);
+    encoder
+        .encode(rgb, w, h, jpeg_encoder::ColorType::Rgb)
+        .map_err(|e| e.to_string())?;
+    Ok(out)
 }
 
 /// A sanitised copy of an uploaded photo in which no EXIF (GPS, camera serial, time), XMP,
