@@ -422,3 +422,31 @@ async fn landmark_scheme(_tenant: Tenant, Path(name): Path<String>) -> Result<Re
 
 /// A `Retry-After` hint for unfinished jobs, seconds.
 pub const POLL_AFTER: Duration = Duration::from_secs(1);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn token_buckets_allow_the_burst_then_the_rate_per_tenant() {
+        let limiter = RateLimiter::new(0.5, 3.0);
+        let (a, b): (Arc<str>, Arc<str>) = ("a".into(), "b".into());
+        for _ in 0..3 {
+            assert_eq!(limiter.take(&a), Ok(()));
+        }
+        let wait = limiter.take(&a).unwrap_err();
+        assert!(wait > 1.9 && wait <= 2.0, "{wait}");
+        // Another tenant has its own bucket.
+        assert_eq!(limiter.take(&b), Ok(()));
+    }
+
+    #[test]
+    fn bad_input_messages_become_problems_naming_their_field() {
+        let p = bad_input("request.options.method: unknown method \"x\"");
+        assert_eq!(p.status, StatusCode::UNPROCESSABLE_ENTITY);
+        assert_eq!(p.field.as_deref(), Some("request.options.method"));
+        assert_eq!(p.detail, "unknown method \"x\"");
+        let p = bad_input("the fit failed: no usable view");
+        assert_eq!(p.field, None);
+    }
+}
