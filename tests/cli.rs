@@ -1,6 +1,8 @@
 //! Black-box tests of the `facefit` binary: the template GLB (validated by the Khronos
 //! glTF-Validator), `inspect` on real ASE/OBJ/GLB files, and `landmarks`.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -23,9 +25,7 @@ fn json(out: &Output) -> Value {
     serde_json::from_slice(&out.stdout).expect("stdout is JSON")
 }
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+use common::root;
 
 fn data(rel: &str) -> String {
     root().join("tests/data").join(rel).display().to_string()
@@ -42,26 +42,6 @@ fn artifacts() -> PathBuf {
 }
 
 /// Runs the Khronos glTF-Validator (tools/validate-gltf) on `file`; requires it in CI.
-fn validate(file: &Path) {
-    let tool = root().join("tools/validate-gltf");
-    if !tool.join("node_modules/gltf-validator").exists() {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "CI must run the validator: npm ci --prefix tools/validate-gltf"
-        );
-        eprintln!("skipping glTF-Validator: run `npm ci --prefix tools/validate-gltf`");
-        return;
-    }
-    let out = Command::new("node")
-        .arg(tool.join("validate.mjs"))
-        .arg(file)
-        .output()
-        .expect("node runs");
-    let report = String::from_utf8_lossy(&out.stdout);
-    eprintln!("{report}");
-    assert!(out.status.success(), "glTF-Validator: {report}");
-    assert!(report.contains("errors=0 warnings=0"), "{report}");
-}
 
 #[test]
 fn template_export_writes_a_valid_glb_with_regions_and_landmarks() {
@@ -113,7 +93,7 @@ fn template_export_writes_a_valid_glb_with_regions_and_landmarks() {
         tip[2].as_f64().unwrap() > 0.1,
         "metres, +Z forward: {tip:?}"
     );
-    validate(&path);
+    common::validate_glb(&path);
 
     // And the importer reads facefit's own GLB back with the same counts.
     let inspect = json(&facefit(&["inspect", path.to_str().unwrap()]));
@@ -282,7 +262,7 @@ fn deform_moves_named_landmarks_and_writes_a_valid_glb() {
         .unwrap()
         .count();
     assert_eq!(count, template.mesh.vertex_count());
-    validate(&path);
+    common::validate_glb(&path);
 
     std::fs::write(
         &edit,
@@ -347,7 +327,7 @@ fn expressions_adds_named_morph_targets_that_validate_and_load_in_three_js() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    validate(&path);
+    common::validate_glb(&path);
     let size = std::fs::metadata(&path).unwrap().len();
     eprintln!("expressions-default.glb: {size} bytes");
     assert!(size < 10_000_000, "{size}");
@@ -423,7 +403,7 @@ fn expressions_adds_named_morph_targets_that_validate_and_load_in_three_js() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    validate(&path);
+    common::validate_glb(&path);
     if let Some(seen) = three_load(&path) {
         let names = seen["meshes"][0]["morphTargets"].as_array().unwrap();
         assert_eq!(names.len(), 6 + 51);
@@ -600,7 +580,7 @@ fn fit_of_the_sample_subject_writes_a_valid_head_and_an_accurate_report() {
 
     let glb = artifacts().join("fit-sample-subject.glb");
     std::fs::copy(out.join("head.glb"), &glb).unwrap();
-    validate(&glb);
+    common::validate_glb(&glb);
     if let Some(seen) = three_load(&glb) {
         assert_eq!(
             seen["meshes"][0]["morphTargets"].as_array().unwrap().len(),

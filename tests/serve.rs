@@ -1,6 +1,8 @@
 //! Black-box tests of `facefit serve`: the real binary on 127.0.0.1:0 with a temporary
 //! data directory (a real SQLite file and blob tree), driven over HTTP.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -11,9 +13,7 @@ use reqwest::multipart::{Form, Part};
 use reqwest::{Client, StatusCode};
 use serde_json::{Value, json};
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
+use common::root;
 
 fn sample() -> PathBuf {
     root().join("api/examples/sample-subject")
@@ -273,26 +273,6 @@ fn assert_problem(status: StatusCode, body: &Value, expected: StatusCode, field:
     }
 }
 
-fn validate_glb(file: &Path) {
-    let tool = root().join("tools/validate-gltf");
-    if !tool.join("node_modules/gltf-validator").exists() {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "CI must run the validator: npm ci --prefix tools/validate-gltf"
-        );
-        eprintln!("skipping glTF-Validator: run `npm ci --prefix tools/validate-gltf`");
-        return;
-    }
-    let out = Command::new("node")
-        .arg(tool.join("validate.mjs"))
-        .arg(file)
-        .output()
-        .expect("node runs");
-    let report = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "glTF-Validator: {report}");
-    assert!(report.contains("errors=0 warnings=0"), "{report}");
-}
-
 /// Every file under `dir`, relative.
 fn files_under(dir: &Path) -> Vec<String> {
     fn walk(root: &Path, dir: &Path, out: &mut Vec<String>) {
@@ -380,7 +360,7 @@ async fn a_fit_runs_end_to_end_with_events_results_and_erased_photos() {
     assert!(glb.starts_with(b"glTF"));
     let glb_path = dir.path().join("result.glb");
     std::fs::write(&glb_path, &glb).unwrap();
-    validate_glb(&glb_path);
+    common::validate_glb(&glb_path);
     let artifacts = root().join("target/glb-artifacts");
     std::fs::create_dir_all(&artifacts).unwrap();
     std::fs::write(artifacts.join("serve-sample-subject.glb"), &glb).unwrap();
@@ -470,11 +450,17 @@ async fn jobs_survive_kill_9_and_each_completes_exactly_once() {
         let start = Instant::now();
         let running = loop {
             let (_, page) = api.get("/v1/fits?status=running").await;
-            let running: Vec<String> = page["items"]
+            // With the attempt each was on when the server was killed.
+            let running: Vec<(String, i64)> = page["items"]
                 .as_array()
                 .unwrap()
                 .iter()
-                .map(|j| j["id"].as_str().unwrap().to_string())
+                .map(|j| {
+                    (
+                        j["id"].as_str().unwrap().to_string(),
+                        j["attempts"].as_i64().unwrap(),
+                    )
+                })
                 .collect();
             if !running.is_empty() {
                 break running;
@@ -490,14 +476,14 @@ async fn jobs_survive_kill_9_and_each_completes_exactly_once() {
         let killed_at = Instant::now();
         server = Server::start(dir.path(), &env);
         api = Api::new(&server, &key);
-        // Each job that was running is picked up again within the lease bound.
-        for id in &running {
-            let before = api.job(id).await["attempts"].as_i64().unwrap();
+        // Each job that was running is queued again (or already re-claimed) within the
+        // lease bound; when a worker then takes it depends on what else is queued.
+        for (id, before) in &running {
             let start = Instant::now();
             loop {
                 let job = api.job(id).await;
                 let status = job["status"].as_str().unwrap();
-                if status == "succeeded" || job["attempts"].as_i64().unwrap() > before {
+                if status != "running" || job["attempts"].as_i64().unwrap() > *before {
                     recovery.push(killed_at.elapsed().as_secs_f64());
                     break;
                 }
@@ -527,12 +513,12 @@ async fn jobs_survive_kill_9_and_each_completes_exactly_once() {
     }
     let worst = recovery.iter().copied().fold(0.0, f64::max);
     eprintln!(
-        "crash recovery: 10 jobs, 3 kill -9, {attempts} attempts in all; re-claimed \
+        "crash recovery: 10 jobs, 3 kill -9, {attempts} attempts in all; re-queued \
          {:.2} s at worst after the kill (lease {lease} s)",
         worst
     );
     assert!(attempts > 10, "some attempt was killed");
-    assert!(worst < lease + 3.0, "re-claimed after {worst:.2} s");
+    assert!(worst < lease + 3.0, "re-queued after {worst:.2} s");
 }
 
 #[tokio::test]
@@ -1132,7 +1118,7 @@ async fn deform_templates_and_landmark_schemes_answer() {
     let glb = r.bytes().await.unwrap();
     let path = dir.path().join("deformed.glb");
     std::fs::write(&path, &glb).unwrap();
-    validate_glb(&path);
+    common::validate_glb(&path);
     let bad = json!({"template": "default", "scheme": "facefit48",
         "displacements": {"pronasale_x": [0.0, 0.0, 0.01]}});
     let r = api

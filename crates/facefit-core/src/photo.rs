@@ -621,49 +621,13 @@ pub fn sanitise(bytes: &[u8], limits: &PhotoLimits) -> Result<Sanitised, PhotoEr
 /// APP14 (Adobe: the colour transform the decoder needs) stay. `None` if the marker
 /// structure is not the one [`jpeg_is_complete`] accepts.
 pub fn strip_jpeg_segments(b: &[u8]) -> Option<Vec<u8>> {
-    if b.get(..2) != Some(&[0xFF, 0xD8][..]) {
-        return None;
-    }
     let mut out = Vec::with_capacity(b.len());
-    out.extend_from_slice(&b[..2]);
-    let mut i = 2;
-    while i + 1 < b.len() {
-        if b[i] != 0xFF {
-            return None;
+    let complete = walk_jpeg(b, |marker, bytes| {
+        if !matches!(marker, Some(0xE1..=0xED | 0xEF | 0xFE)) {
+            out.extend_from_slice(bytes);
         }
-        let marker = b[i + 1];
-        match marker {
-            0xFF => i += 1,
-            0xD9 => {
-                out.extend_from_slice(&b[i..i + 2]);
-                return Some(out);
-            }
-            0x01 | 0xD0..=0xD7 => {
-                out.extend_from_slice(&b[i..i + 2]);
-                i += 2;
-            }
-            _ => {
-                let len = b.get(i + 2..i + 4)?;
-                let end = i + 2 + usize::from(u16::from_be_bytes([len[0], len[1]]));
-                let segment = b.get(i..end)?;
-                let metadata = matches!(marker, 0xE1..=0xED | 0xEF | 0xFE);
-                if !metadata {
-                    out.extend_from_slice(segment);
-                }
-                i = end;
-                if marker == 0xDA {
-                    let start = i;
-                    while i + 1 < b.len()
-                        && !(b[i] == 0xFF && b[i + 1] != 0 && !(0xD0..=0xD7).contains(&b[i + 1]))
-                    {
-                        i += 1;
-                    }
-                    out.extend_from_slice(&b[start..i]);
-                }
-            }
-        }
-    }
-    None
+    });
+    complete.then_some(out)
 }
 
 /// A decoded photo in the file's own sample format, orientation applied.
@@ -773,10 +737,22 @@ fn decode_upright(bytes: &[u8], limits: &PhotoLimits) -> Result<Upright, PhotoEr
     })
 }
 
-/// Whether a JPEG's marker structure runs from SOI to an EOI: each segment's length is
-/// followed, each scan's entropy-coded data skipped (stuffed `FF 00` bytes and restart
-/// markers are part of it). A file cut short ends inside a segment or a scan.
+/// Whether a JPEG's marker structure runs from SOI to an EOI (see [`walk_jpeg`]).
 fn jpeg_is_complete(b: &[u8]) -> bool {
+    walk_jpeg(b, |_, _| {})
+}
+
+/// Walks a JPEG's marker structure from SOI to EOI, handing each piece to `piece` in
+/// order: `(Some(marker), segment)` for SOI, EOI, restart markers and every segment
+/// (marker, length and payload), `(None, data)` for a scan's entropy-coded data (stuffed
+/// `FF 00` bytes and restart markers are part of it). The pieces concatenate to the
+/// file up to its EOI. Returns whether the EOI was reached: a file cut short ends inside
+/// a segment or a scan.
+fn walk_jpeg(b: &[u8], mut piece: impl FnMut(Option<u8>, &[u8])) -> bool {
+    if b.get(..2) != Some(&[0xFF, 0xD8][..]) {
+        return false;
+    }
+    piece(Some(0xD8), &b[..2]);
     let mut i = 2;
     while i + 1 < b.len() {
         if b[i] != 0xFF {
@@ -785,19 +761,32 @@ fn jpeg_is_complete(b: &[u8]) -> bool {
         let marker = b[i + 1];
         match marker {
             0xFF => i += 1,
-            0xD9 => return true,
-            0x01 | 0xD0..=0xD7 => i += 2,
+            0xD9 => {
+                piece(Some(marker), &b[i..i + 2]);
+                return true;
+            }
+            0x01 | 0xD0..=0xD7 => {
+                piece(Some(marker), &b[i..i + 2]);
+                i += 2;
+            }
             _ => {
                 let Some(len) = b.get(i + 2..i + 4) else {
                     return false;
                 };
-                i += 2 + usize::from(u16::from_be_bytes([len[0], len[1]]));
+                let end = i + 2 + usize::from(u16::from_be_bytes([len[0], len[1]]));
+                let Some(segment) = b.get(i..end) else {
+                    return false;
+                };
+                piece(Some(marker), segment);
+                i = end;
                 if marker == 0xDA {
+                    let start = i;
                     while i + 1 < b.len()
                         && !(b[i] == 0xFF && b[i + 1] != 0 && !(0xD0..=0xD7).contains(&b[i + 1]))
                     {
                         i += 1;
                     }
+                    piece(None, &b[start..i]);
                 }
             }
         }
