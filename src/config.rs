@@ -257,7 +257,7 @@ impl Config {
     }
 
     pub fn database_path(&self) -> PathBuf {
-        self.data.join("facefit.db")
+        database_path(&self.data)
     }
 
     pub fn blob_root(&self) -> PathBuf {
