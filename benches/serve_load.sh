@@ -18,25 +18,30 @@ connections="${WRK_CONNECTIONS:-32}"
 command -v wrk >/dev/null || { echo "serve_load.sh: wrk not found (apt-get install wrk)" >&2; exit 2; }
 
 data="$(mktemp -d)"
-pid=""
-trap '[[ -n "$pid" ]] && kill "$pid" 2>/dev/null; wait 2>/dev/null; rm -rf "$data"' EXIT
-key="$("$bin" keys create --data "$data" --tenant bench)"
-FACEFIT_LOG=warn FACEFIT_LIMITS__TENANT_SUBMIT_BURST=100 \
-    "$bin" serve --data "$data" --listen 127.0.0.1:0 >"$data/out" 2>"$data/err" &
-pid=$!
-for _ in $(seq 100); do
-    url="$(sed -n 's|^facefit: listening on \(http://[^ ]*\)$|\1|p' "$data/out")"
-    [[ -n "$url" ]] && break
-    sleep 0.1
-done
+pids=()
+trap 'for p in "${pids[@]}"; do kill "$p" 2>/dev/null; done; wait 2>/dev/null; rm -rf "$data"' EXIT
+# Starts a server on data dir $1 under the command prefix in the remaining arguments;
+# sets url and key (a new key of tenant bench).
+start() {
+    local dir="$1"; shift
+    key="$("$bin" keys create --data "$dir" --tenant bench)"
+    FACEFIT_LOG=warn FACEFIT_LIMITS__TENANT_SUBMIT_BURST=100 \
+        "$@" "$bin" serve --data "$dir" --listen 127.0.0.1:0 >"$dir.out" 2>"$dir.err" &
+    pids+=($!)
+    url=""
+    for _ in $(seq 100); do
+        url="$(sed -n 's|^facefit: listening on \(http://[^ ]*\)$|\1|p' "$dir.out")"
+        [[ -n "$url" ]] && break
+        sleep 0.1
+    done
+}
 sample="$root/api/examples/sample-subject"
-auth="Authorization: Bearer $key"
 submit() {
     local parts=(-F "request=@$sample/request.json;type=application/json") v
     for v in front left_45 right_45 left_profile right_profile; do
         parts+=(-F "$v.jpg=@$sample/$v.jpg;type=image/jpeg")
     done
-    curl -fsS -H "$auth" "${parts[@]}" "$url/v1/fits" | python3 -c 'import json,sys; print(json.load(sys.stdin)["id"])'
+    curl -fsS -H "Authorization: Bearer $key" "${parts[@]}" "$url/v1/fits" | python3 -c 'import json,sys; print(json.load(sys.stdin)["id"])'
 }
 # Waits until every job given has succeeded: one Python process polling every 50 ms
 # (a process per poll would itself eat a good part of a core).
@@ -61,11 +66,24 @@ now() { python3 -c 'import time; print(time.time())'; }
 cores="$(nproc)"
 echo "== facefit serve load benchmark: $cores cores, $("$bin" --version)"
 
-# 1. One job alone (the first warms the template cache; the second is measured).
-wait_all "$(submit)"
-t0="$(now)"; wait_all "$(submit)"; t1="$(now)"
-single="$(python3 -c "print(f'{$t1 - $t0:.3f}')")"
-echo "single job: ${single} s (submit → succeeded, default options)"
+# 1. One job alone (the first warms the template cache; the second is measured): on a
+#    server pinned to one core with one worker, then on the server under test (every
+#    core). A job that spreads over both cores finishes alone in less than its CPU
+#    time, and cores ÷ that time is more than the machine can do; the one-core time is
+#    the formula's fair reading, and both are reported.
+single_time() {
+    wait_all "$(submit)"
+    local t0 t1
+    t0="$(now)"; wait_all "$(submit)"; t1="$(now)"
+    python3 -c "print(f'{$t1 - $t0:.3f}')"
+}
+start "$data/one" taskset -c 0 env FACEFIT_WORKERS=1
+single_one="$(single_time)"
+echo "single job on one core: ${single_one} s (submit → succeeded, default options)"
+kill "${pids[0]}"; wait "${pids[0]}" 2>/dev/null || true
+start "$data/main" env
+single="$(single_time)"
+echo "single job on $cores cores: ${single} s"
 
 # 2. Status reads while fits run on every worker.
 probe="$(submit)"
@@ -74,8 +92,8 @@ busy=()
 for _ in $(seq 8); do busy+=("$(submit)"); done
 sleep 0.5
 echo "status reads: wrk -t2 -c$connections -d$duration GET /v1/fits/{id} with ${#busy[@]} fits queued/running"
-wrk -t2 -c"$connections" -d"$duration" --latency -H "$auth" "$url/v1/fits/$probe" | tee "$data/wrk"
-running="$(curl -fsS -H "$auth" "$url/v1/fits?status=running" | python3 -c 'import json,sys; print(len(json.load(sys.stdin)["items"]))')"
+wrk -t2 -c"$connections" -d"$duration" --latency -H "Authorization: Bearer $key" "$url/v1/fits/$probe" | tee "$data/wrk"
+running="$(curl -fsS -H "Authorization: Bearer $key" "$url/v1/fits?status=running" | python3 -c 'import json,sys; print(len(json.load(sys.stdin)["items"]))')"
 echo "fits running when wrk finished: $running"
 wait_all "${busy[@]}"
 
@@ -85,10 +103,12 @@ burst=()
 for _ in $(seq 20); do burst+=("$(submit)"); done
 wait_all "${burst[@]}"
 t1="$(now)"
-python3 - "$t0" "$t1" "$single" "$cores" <<'PY'
+python3 - "$t0" "$t1" "$single" "$single_one" "$cores" <<'PY'
 import sys
-t0, t1, single, cores = map(float, sys.argv[1:])
+t0, t1, single, single_one, cores = map(float, sys.argv[1:])
 rate = 20 / (t1 - t0)
-ideal = cores / single
-print(f"burst of 20: {t1 - t0:.2f} s, {rate:.3f} jobs/s; cores/single-job = {ideal:.3f} jobs/s; ratio {rate / ideal:.0%}")
+print(f"burst of 20: {t1 - t0:.2f} s, {rate:.3f} jobs/s")
+for label, t in (("one-core", single_one), (f"{cores:.0f}-core", single)):
+    ideal = cores / t
+    print(f"  cores/single-job ({label} single job {t:.3f} s) = {ideal:.3f} jobs/s; ratio {rate / ideal:.0%}")
 PY

@@ -180,8 +180,9 @@ impl Similarity {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ShapeModel {
     scheme: String,
-    /// 3n × K: column k is identity k's displacement of every landmark (x, y, z per
-    /// landmark, in scheme order).
+    /// 3n × K: the principal directions of the identities' displacements of every
+    /// landmark (x, y, z per landmark, in scheme order), each scaled by its standard
+    /// deviation (see [`principal_basis`]).
     basis: DMatrix<f64>,
     /// σ_r, metres.
     pub residual_sigma: f64,
@@ -222,7 +223,7 @@ impl ShapeModel {
         }
         Some(ShapeModel {
             scheme: scheme.to_string(),
-            basis,
+            basis: principal_basis(basis, residual_sigma / 4.0),
             residual_sigma,
         })
     }
@@ -252,19 +253,11 @@ impl ShapeModel {
             .find(|m| m.scheme == scheme)
     }
 
-    /// Prior precision over the landmarks `set` (the marginal: Σ_oo⁻¹ with
-    /// Σ = B Bᵀ + σ_r² I, by the Woodbury identity).
-    fn precision(&self, set: &[usize]) -> DMatrix<f64> {
-        let bo = self.rows(set);
-        let k = bo.ncols();
+    /// The prior's precision over the landmarks `set`, in low-rank form.
+    fn marginal(&self, set: &[usize]) -> Marginal {
+        let basis = self.rows(set);
         let s2 = self.residual_sigma * self.residual_sigma;
-        let inner = DMatrix::<f64>::identity(k, k) * s2 + bo.transpose() * &bo;
-        let inner_inv = inner
-            .cholesky()
-            .map(|c| c.inverse())
-            .unwrap_or_else(|| DMatrix::identity(k, k) / s2);
-        (DMatrix::<f64>::identity(3 * set.len(), 3 * set.len()) - &bo * inner_inv * bo.transpose())
-            / s2
+        Marginal::new(basis, s2)
     }
 
     fn rows(&self, set: &[usize]) -> DMatrix<f64> {
@@ -277,10 +270,76 @@ impl ShapeModel {
     /// The conditional mean of landmarks `unseen` given the offsets `d_seen` (stacked
     /// x, y, z) of landmarks `seen` from the template: Σ_uo Σ_oo⁻¹ d.
     fn predict(&self, seen: &[usize], d_seen: &DVector<f64>, unseen: &[usize]) -> DVector<f64> {
-        let bo = self.rows(seen);
-        let bu = self.rows(unseen);
-        bu * (bo.transpose() * (self.precision(seen) * d_seen))
+        let m = self.marginal(seen);
+        self.rows(unseen) * (&m.basis_t * m.apply(d_seen))
     }
+}
+
+/// The marginal precision of a shape model over a landmark set (Σ_oo⁻¹ with
+/// Σ = B Bᵀ + σ_r² I), by the Woodbury identity P = (I − B M⁻¹ Bᵀ) / σ_r² with
+/// M = σ_r² I + BᵀB: applied through the K×K factor of M, never formed (3n × 3n).
+struct Marginal {
+    /// B over the set (3n × K) and Bᵀ.
+    basis: DMatrix<f64>,
+    basis_t: DMatrix<f64>,
+    /// M and its Cholesky factor.
+    m: DMatrix<f64>,
+    m_chol: nalgebra::linalg::Cholesky<f64, nalgebra::Dyn>,
+    s2: f64,
+}
+
+impl Marginal {
+    fn new(basis: DMatrix<f64>, s2: f64) -> Marginal {
+        let k = basis.ncols();
+        // Products with Bᵀ as plain matrix products: they run on the blocked kernel.
+        let basis_t = basis.transpose();
+        let m = DMatrix::<f64>::identity(k, k) * s2 + &basis_t * &basis;
+        // M ≥ σ_r² I: its factor exists for any σ_r > 0.
+        let m_chol = m.clone().cholesky().unwrap_or_else(|| {
+            DMatrix::<f64>::identity(k, k)
+                .cholesky()
+                .expect("the identity is positive definite")
+        });
+        Marginal {
+            basis,
+            basis_t,
+            m,
+            m_chol,
+            s2,
+        }
+    }
+
+    /// P d.
+    fn apply(&self, d: &DVector<f64>) -> DVector<f64> {
+        (d - &self.basis * self.m_chol.solve(&(&self.basis_t * d))) / self.s2
+    }
+
+    /// The diagonal of P.
+    fn diagonal(&self) -> DVector<f64> {
+        let x = self.m_chol.solve(&self.basis_t);
+        DVector::from_fn(self.basis.nrows(), |r, _| {
+            (1.0 - self.basis.row(r).dot(&x.column(r).transpose())) / self.s2
+        })
+    }
+}
+
+/// The prior depends on the basis B only through B Bᵀ, so B may be replaced by U S of
+/// its thin SVD B = U S Vᵀ (B V: the same covariance, over every subset of rows too),
+/// with its columns in order of variance. Columns whose standard deviation is below
+/// `floor` are dropped: beside the residual σ_r in every direction they change the
+/// prior's spread by at most 3% when `floor` is σ_r / 4, and the solve's cost is
+/// quadratic in the column count (the built-in models keep about 65 of their 100).
+fn principal_basis(basis: DMatrix<f64>, floor: f64) -> DMatrix<f64> {
+    let svd = basis.clone().svd(true, false);
+    let Some(u) = svd.u else {
+        return basis;
+    };
+    let mut order: Vec<usize> = (0..svd.singular_values.len()).collect();
+    order.sort_by(|&a, &b| svd.singular_values[b].total_cmp(&svd.singular_values[a]));
+    order.retain(|&k| svd.singular_values[k] >= floor);
+    DMatrix::from_fn(basis.nrows(), order.len(), |r, c| {
+        u[(r, order[c])] * svd.singular_values[order[c]]
+    })
 }
 
 /// The result of a solve.
@@ -984,30 +1043,26 @@ impl ContourBand {
                 }
             }
         }
-        // An inner edge is listed once from each of its triangles; a duplicate finds the
-        // same crossing, so the list is left as it is rather than sorted.
+        // An inner edge is listed once from each of its triangles: once is enough.
+        edges.sort_unstable();
+        edges.dedup();
         for n in &mut normals {
             let len = n.norm();
             if len > 0.0 {
                 *n /= len;
             }
         }
-        let near = (0..landmarks.len())
-            .map(|i| {
-                if !landmarks[i].silhouette {
-                    return Vec::new();
+        // Each edge to the silhouette landmarks whose radius holds its midpoint.
+        let mut near = vec![Vec::new(); landmarks.len()];
+        for (e, &[a, b]) in edges.iter().enumerate() {
+            let mid =
+                Point3::from((positions[a as usize].coords + positions[b as usize].coords) / 2.0);
+            for &i in &anchors {
+                if (mid - prior[i]).norm_squared() <= r2 {
+                    near[i].push(e as u32);
                 }
-                (0..edges.len() as u32)
-                    .filter(|&e| {
-                        let [a, b] = edges[e as usize];
-                        let mid = Point3::from(
-                            (positions[a as usize].coords + positions[b as usize].coords) / 2.0,
-                        );
-                        (mid - prior[i]).norm_squared() <= r2
-                    })
-                    .collect()
-            })
-            .collect();
+            }
+        }
         Some(ContourBand {
             positions,
             normals,
@@ -1210,35 +1265,37 @@ fn initial_camera(
         huber_px: 20.0,
         max_iterations: 30,
     };
-    let mut best: Option<(f64, Camera)> = None;
-    for start in starts {
-        let first = camera::refine(&start, &world, &image, &options);
-        let refined = camera::refine(
-            &first.camera,
-            &world,
-            &image,
-            &RefineOptions {
-                refine_focal: true,
-                ..options
-            },
-        );
-        // A focal length far from the start means the template could not pin it:
-        // keep the fixed-focal solution then.
-        let pick = if (refined.camera.focal_px / focal0).ln().abs() < 0.7 {
-            refined
-        } else {
-            first
-        };
-        let cost: f64 = world
+    let cost_of = |camera: &Camera| -> f64 {
+        world
             .iter()
             .zip(&image)
-            .map(|(x, p)| huber_cost(pixel_error(&pick.camera, x, p).min(1e4), 20.0))
-            .sum();
+            .map(|(x, p)| huber_cost(pixel_error(camera, x, p).min(1e4), 20.0))
+            .sum()
+    };
+    // Each start refined with the focal length held, the best of them then with it free.
+    let mut best: Option<(f64, Camera)> = None;
+    for start in starts {
+        let first = camera::refine(&start, &world, &image, &options).camera;
+        let cost = cost_of(&first);
         if cost.is_finite() && best.as_ref().is_none_or(|(b, _)| cost < *b) {
-            best = Some((cost, pick.camera));
+            best = Some((cost, first));
         }
     }
-    best.map(|(_, c)| c)
+    let (_, first) = best?;
+    let refined = camera::refine(
+        &first,
+        &world,
+        &image,
+        &RefineOptions {
+            refine_focal: true,
+            ..options
+        },
+    )
+    .camera;
+    // A focal length far from the start means the template could not pin it: keep the
+    // fixed-focal solution then.
+    let pick = (refined.focal_px / focal0).ln().abs() < 0.7 && cost_of(&refined).is_finite();
+    Some(if pick { refined } else { first })
 }
 
 /// A camera at `yaw` looking at the points' centroid from the distance that matches
@@ -1481,7 +1538,7 @@ fn total_cost(
     }
     if let Some(m) = model_prior {
         let d = m.offsets(points, prior);
-        cost += d.dot(&(&m.precision * &d));
+        cost += d.dot(&m.marginal.apply(&d));
     }
     for i in (0..points.len()).filter(|&i| observed[i]) {
         if model_prior.is_none() {
@@ -1500,38 +1557,31 @@ fn total_cost(
     cost
 }
 
-/// The shape model's prior over the observed landmarks of one solve: its precision
-/// P = (I − B (σ_r² I + BᵀB)⁻¹ Bᵀ) / σ_r² and the pieces of its low-rank form.
+/// The shape model's prior over the observed landmarks of one solve: its precision P
+/// (low rank, [`Marginal`]), the diagonal of P, and σ_r² M = σ_r² (σ_r² I + BᵀB) for
+/// [`ModelPrior::solver`].
 struct ModelPrior {
     set: Vec<usize>,
-    precision: DMatrix<f64>,
-    /// B over the set (3n × K), Bᵀ, and σ_r² (σ_r² I + BᵀB) (K × K).
-    basis: DMatrix<f64>,
-    basis_t: DMatrix<f64>,
+    marginal: Marginal,
+    diagonal: DVector<f64>,
     inner: DMatrix<f64>,
-    s2: f64,
 }
 
 impl ModelPrior {
     fn new(model: &ShapeModel, set: Vec<usize>) -> ModelPrior {
-        let precision = model.precision(&set);
-        let basis = model.rows(&set);
-        let s2 = model.residual_sigma * model.residual_sigma;
-        let k = basis.ncols();
-        // Products with Bᵀ as plain matrix products: they run on the blocked kernel.
-        let basis_t = basis.transpose();
-        let inner = (DMatrix::<f64>::identity(k, k) * s2 + &basis_t * &basis) * s2;
+        let marginal = model.marginal(&set);
+        let diagonal = marginal.diagonal();
+        let inner = &marginal.m * marginal.s2;
         ModelPrior {
             set,
-            precision,
-            basis,
-            basis_t,
+            marginal,
+            diagonal,
             inner,
-            s2,
         }
     }
 
-    /// The solver of V = Λ + P, with Λ the 3×3-block-diagonal data part of `v` plus the
+    /// The solver of V = Λ + P, with Λ the 3×3-block-diagonal data part `v` (its blocks
+    /// stacked, 3n × 3) plus the
     /// damping μ diag(V). P is I/σ_r² less rank K, so with Λ' = Λ + I/σ_r² and
     /// C = (σ_r² I + BᵀB)⁻¹/σ_r², Woodbury gives V⁻¹ = Λ'⁻¹ + Y G⁻¹ Yᵀ with Y = Λ'⁻¹B
     /// and G = C⁻¹ − BᵀΛ'⁻¹B = σ_r²(σ_r² I + BᵀB) − BᵀY, positive definite since
@@ -1539,19 +1589,19 @@ impl ModelPrior {
     fn solver(&self, v: &DMatrix<f64>, mu: f64) -> Option<LowRankSolver> {
         let blocks = v.nrows() / 3;
         let mut lam_inv = Vec::with_capacity(blocks);
-        let mut y = DMatrix::<f64>::zeros(v.nrows(), self.basis.ncols());
+        let (basis, s2) = (&self.marginal.basis, self.marginal.s2);
+        let mut y = DMatrix::<f64>::zeros(v.nrows(), basis.ncols());
         for k in 0..blocks {
-            let mut l: Matrix3<f64> = v.fixed_view::<3, 3>(3 * k, 3 * k).into_owned();
+            let mut l: Matrix3<f64> = v.fixed_view::<3, 3>(3 * k, 0).into_owned();
             for a in 0..3 {
                 let r = 3 * k + a;
-                l[(a, a)] += mu * (v[(r, r)] + self.precision[(r, r)]).max(1e-9) + 1.0 / self.s2;
+                l[(a, a)] += mu * (v[(r, a)] + self.diagonal[r]).max(1e-9) + 1.0 / s2;
             }
             let li = l.cholesky()?.inverse();
-            y.rows_mut(3 * k, 3)
-                .copy_from(&(li * self.basis.rows(3 * k, 3)));
+            y.rows_mut(3 * k, 3).copy_from(&(li * basis.rows(3 * k, 3)));
             lam_inv.push(li);
         }
-        let g = (&self.inner - &self.basis_t * &y).cholesky()?;
+        let g = (&self.inner - &self.marginal.basis_t * &y).cholesky()?;
         let y_t = y.transpose();
         Some(LowRankSolver { lam_inv, y, y_t, g })
     }
@@ -1574,6 +1624,26 @@ struct LowRankSolver {
 }
 
 impl LowRankSolver {
+    /// W V⁻¹ Wᵀ = Σ_k W_k Λ'_k⁻¹ W_kᵀ + (L⁻¹ Yᵀ Wᵀ)ᵀ (L⁻¹ Yᵀ Wᵀ), G = L Lᵀ: one product
+    /// with Yᵀ instead of the two a solve of Wᵀ takes.
+    fn schur(&self, w: &DMatrix<f64>) -> DMatrix<f64> {
+        let z = self
+            .g
+            .l_dirty()
+            .solve_lower_triangular(&(&self.y_t * w.transpose()))
+            .unwrap_or_else(|| DMatrix::zeros(self.y_t.nrows(), w.nrows()));
+        // W Λ'⁻¹, block by block, then one product with Wᵀ.
+        let mut wl = DMatrix::<f64>::zeros(w.nrows(), w.ncols());
+        for (k, li) in self.lam_inv.iter().enumerate() {
+            for r in 0..w.nrows() {
+                for a in 0..3 {
+                    wl[(r, 3 * k + a)] = (0..3).map(|q| w[(r, 3 * k + q)] * li[(q, a)]).sum();
+                }
+            }
+        }
+        z.transpose() * z + wl * w.transpose()
+    }
+
     fn solve(&self, r: &DMatrix<f64>) -> DMatrix<f64> {
         let mut out = &self.y * self.g.solve(&(&self.y_t * r));
         for (k, li) in self.lam_inv.iter().enumerate() {
@@ -1596,6 +1666,14 @@ impl BlockSolver {
         match self {
             BlockSolver::Dense(c) => c.solve(r),
             BlockSolver::LowRank(l) => l.solve(r),
+        }
+    }
+
+    /// W V⁻¹ Wᵀ.
+    fn schur(&self, w: &DMatrix<f64>) -> DMatrix<f64> {
+        match self {
+            BlockSolver::Dense(c) => w * c.solve(&w.transpose()),
+            BlockSolver::LowRank(l) => l.schur(w),
         }
     }
 
@@ -1746,9 +1824,20 @@ fn bundle_adjust(
         // Normal equations: camera block u, landmark blocks v_b, coupling w_b.
         let mut u = DMatrix::<f64>::zeros(c, c);
         let mut gc = DVector::<f64>::zeros(c);
+        // With the shape model the data part of the one block is 3×3-block-diagonal
+        // (each observation sees one landmark): only the diagonal blocks are kept,
+        // stacked (3n × 3), column offset 0.
+        let block_col = |slot: usize| if model_prior.is_some() { 0 } else { 3 * slot };
         let mut v: Vec<DMatrix<f64>> = blocks
             .iter()
-            .map(|m| DMatrix::zeros(3 * m.len(), 3 * m.len()))
+            .map(|m| {
+                let cols = if model_prior.is_some() {
+                    3
+                } else {
+                    3 * m.len()
+                };
+                DMatrix::zeros(3 * m.len(), cols)
+            })
             .collect();
         let mut wb: Vec<DMatrix<f64>> = blocks
             .iter()
@@ -1810,7 +1899,7 @@ fn bundle_adjust(
                 for a in 0..3 {
                     gb[b][3 * slot + a] += g_x[a];
                     for q in 0..3 {
-                        v[b][(3 * slot + a, 3 * slot + q)] += h_xx[(a, q)];
+                        v[b][(3 * slot + a, block_col(slot) + q)] += h_xx[(a, q)];
                     }
                 }
             }
@@ -1828,7 +1917,7 @@ fn bundle_adjust(
             if let Some(m) = model_prior {
                 // Shape-model prior: dᵀ P d over the one block (its Hessian P enters
                 // the solve in low-rank form, `ModelPrior::solver`; v keeps the data).
-                gb[b] += &m.precision * m.offsets(points, prior);
+                gb[b] += m.marginal.apply(&m.offsets(points, prior));
                 continue;
             }
             for (slot, &i) in members.iter().enumerate() {
@@ -1878,9 +1967,8 @@ fn bundle_adjust(
                     ok = false;
                     break;
                 };
-                let viwt = solver.solve(&wb[b].transpose());
-                s -= &wb[b] * &viwt;
-                rhs += viwt.transpose() * &gb[b];
+                s -= solver.schur(&wb[b]);
+                rhs += &wb[b] * solver.solve_vector(&gb[b]);
                 v_inv.push(solver);
             }
             let step_c = ok
@@ -1971,5 +2059,71 @@ fn add_symmetry(
             }
         }
         _ => {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// A 3n × k matrix of entries in ±1 cm from a seed.
+    fn basis(n: usize, k: usize, seed: u64) -> DMatrix<f64> {
+        let mut x = seed | 1;
+        DMatrix::from_fn(3 * n, k, |_, _| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            ((x >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.02
+        })
+    }
+
+    /// Σ⁻¹ with Σ = B Bᵀ + σ² I, formed and inverted densely.
+    fn dense_precision(b: &DMatrix<f64>, s2: f64) -> DMatrix<f64> {
+        let n = b.nrows();
+        (b * b.transpose() + DMatrix::<f64>::identity(n, n) * s2)
+            .try_inverse()
+            .unwrap()
+    }
+
+    proptest! {
+        /// The low-rank marginal applies and has the diagonal of the dense precision.
+        #[test]
+        fn marginal_matches_the_dense_precision(
+            n in 2usize..12, k in 1usize..20, seed in any::<u64>(), sigma in 0.0005f64..0.005,
+        ) {
+            let b = basis(n, k, seed);
+            let s2 = sigma * sigma;
+            let dense = dense_precision(&b, s2);
+            let m = Marginal::new(b.clone(), s2);
+            let d = DVector::from_fn(3 * n, |r, _| ((r * 7919 + 13) % 17) as f64 * 1e-3 - 8e-3);
+            let scale = dense.amax();
+            prop_assert!((m.apply(&d) - &dense * &d).amax() <= 1e-8 * scale * d.amax() * (3 * n) as f64);
+            prop_assert!((m.diagonal() - dense.diagonal()).amax() <= 1e-8 * scale);
+        }
+
+        /// The principal basis keeps B Bᵀ (no column under the floor), over any subset
+        /// of landmarks too, and drops only columns under the floor.
+        #[test]
+        fn principal_basis_keeps_the_covariance(
+            n in 2usize..12, k in 1usize..20, seed in any::<u64>(),
+        ) {
+            let b = basis(n, k, seed);
+            let p = principal_basis(b.clone(), 0.0);
+            let full = &b * b.transpose();
+            prop_assert!((&p * p.transpose() - &full).amax() <= 1e-12);
+            let rows: Vec<usize> = (0..3 * n).filter(|r| r % 2 == 0).collect();
+            let sub = |m: &DMatrix<f64>| DMatrix::from_fn(rows.len(), m.ncols(), |r, c| m[(rows[r], c)]);
+            let (bs, ps) = (sub(&b), sub(&p));
+            prop_assert!((&ps * ps.transpose() - &bs * bs.transpose()).amax() <= 1e-12);
+            // A floor drops exactly the directions of smaller spread.
+            let floor = 0.01;
+            let t = principal_basis(b.clone(), floor);
+            let spreads: Vec<f64> = (0..t.ncols()).map(|c| t.column(c).norm()).collect();
+            prop_assert!(spreads.iter().all(|&s| s >= floor * (1.0 - 1e-9)));
+            prop_assert!(spreads.windows(2).all(|w| w[0] >= w[1] * (1.0 - 1e-9)));
+            let kept = b.clone().svd(false, false).singular_values.iter().filter(|&&s| s >= floor).count();
+            prop_assert_eq!(t.ncols(), kept);
+        }
     }
 }
