@@ -5,7 +5,7 @@
 #  2. status reads under load: while fits keep both workers busy, wrk hammers
 #     GET /v1/fits/{id} (requests/s, latency percentiles);
 #  3. burst throughput: 20 submissions at once, jobs/s until all succeeded, against
-#     cores ÷ single-job time.
+#     cores ÷ single-job time, with the single job timed on one core and on all.
 #
 #   cargo build --release && benches/serve_load.sh [target/release/facefit]
 #
@@ -19,7 +19,7 @@ command -v wrk >/dev/null || { echo "serve_load.sh: wrk not found (apt-get insta
 
 data="$(mktemp -d)"
 pids=()
-trap 'for p in "${pids[@]}"; do kill "$p" 2>/dev/null; done; wait 2>/dev/null; rm -rf "$data"' EXIT
+trap 'for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done; wait 2>/dev/null; rm -rf "$data"' EXIT
 # Starts a server on data dir $1 under the command prefix in the remaining arguments;
 # sets url and key (a new key of tenant bench).
 start() {
@@ -71,11 +71,18 @@ echo "== facefit serve load benchmark: $cores cores, $("$bin" --version)"
 #    core). A job that spreads over both cores finishes alone in less than its CPU
 #    time, and cores ÷ that time is more than the machine can do; the one-core time is
 #    the formula's fair reading, and both are reported.
+# This machine's speed drifts by a fifth between runs: every time below is the median
+# of $runs runs.
+runs="${RUNS:-3}"
+median() { python3 -c 'import statistics,sys; print(f"{statistics.median(map(float, sys.argv[1:])):.3f}")' "$@"; }
 single_time() {
     wait_all "$(submit)"
-    local t0 t1
-    t0="$(now)"; wait_all "$(submit)"; t1="$(now)"
-    python3 -c "print(f'{$t1 - $t0:.3f}')"
+    local t0 t1 times=()
+    for _ in $(seq "$runs"); do
+        t0="$(now)"; wait_all "$(submit)"; t1="$(now)"
+        times+=("$(python3 -c "print($t1 - $t0)")")
+    done
+    median "${times[@]}"
 }
 start "$data/one" taskset -c 0 env FACEFIT_WORKERS=1
 single_one="$(single_time)"
@@ -97,17 +104,22 @@ running="$(curl -fsS -H "Authorization: Bearer $key" "$url/v1/fits?status=runnin
 echo "fits running when wrk finished: $running"
 wait_all "${busy[@]}"
 
-# 3. A burst of 20 submissions.
-t0="$(now)"
-burst=()
-for _ in $(seq 20); do burst+=("$(submit)"); done
-wait_all "${burst[@]}"
-t1="$(now)"
-python3 - "$t0" "$t1" "$single" "$single_one" "$cores" <<'PY'
+# 3. Bursts of 20 submissions.
+bursts=()
+for _ in $(seq "$runs"); do
+    t0="$(now)"
+    burst=()
+    for _ in $(seq 20); do burst+=("$(submit)"); done
+    wait_all "${burst[@]}"
+    t1="$(now)"
+    bursts+=("$(python3 -c "print($t1 - $t0)")")
+    echo "burst of 20: $(python3 -c "print(f'{$t1 - $t0:.2f}')") s"
+done
+python3 - "$(median "${bursts[@]}")" "$single" "$single_one" "$cores" <<'PY'
 import sys
-t0, t1, single, single_one, cores = map(float, sys.argv[1:])
-rate = 20 / (t1 - t0)
-print(f"burst of 20: {t1 - t0:.2f} s, {rate:.3f} jobs/s")
+burst, single, single_one, cores = map(float, sys.argv[1:])
+rate = 20 / burst
+print(f"burst of 20, median: {burst:.2f} s, {rate:.3f} jobs/s")
 for label, t in (("one-core", single_one), (f"{cores:.0f}-core", single)):
     ideal = cores / t
     print(f"  cores/single-job ({label} single job {t:.3f} s) = {ideal:.3f} jobs/s; ratio {rate / ideal:.0%}")

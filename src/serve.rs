@@ -9,7 +9,7 @@ use anyhow::Context;
 use tokio::sync::{Notify, watch};
 
 use crate::config::Config;
-use crate::http::{self, App, RateLimiter, auth::KeyCache};
+use crate::http::{self, App, FitPools, RateLimiter, auth::KeyCache};
 use crate::storage::{Blobs, Store};
 
 pub fn command(config: Config) -> anyhow::Result<()> {
@@ -52,20 +52,29 @@ async fn serve(config: Config) -> anyhow::Result<()> {
         .context("metrics buckets")?
         .install_recorder()
         .context("installing the metrics recorder")?;
-    // One pool per worker, each as wide as the machine: a fit's parallel stages use
-    // every core, and two fits never share a pool (rayon's work stealing across
-    // unrelated jobs lets one fit's wait run inside another's work, which stalled fits
-    // for seconds in a shared pool).
+    // Two pools per worker: one as wide as the machine, for a fit that starts while no
+    // other runs (its parallel stages use every core), and one of a single thread, for
+    // fits that start beside others (each worker's fit then has a core: rayon threads
+    // of several wide pools would wait and spin on each other's cores, and a fit's
+    // serial stages leave its extra threads idle anyway). Fits never share a pool:
+    // rayon's work stealing across unrelated jobs lets one fit's wait run inside
+    // another's work, which stalled fits for seconds in a shared pool.
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let pool = |name: String, threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(move |i| format!("{name}-{i}"))
+            .start_handler(|_| crate::jobs::lower_thread_priority())
+            .build()
+    };
     let fit_pools = (0..config.worker_count())
         .map(|w| {
-            rayon::ThreadPoolBuilder::new()
-                .num_threads(cores)
-                .thread_name(move |i| format!("facefit-fit-{w}-{i}"))
-                .start_handler(|_| crate::jobs::lower_thread_priority())
-                .build()
+            Ok(FitPools {
+                wide: pool(format!("facefit-fit-{w}"), cores)?,
+                narrow: pool(format!("facefit-fit-{w}-solo"), 1)?,
+            })
         })
-        .collect::<Result<Vec<_>, _>>()
+        .collect::<Result<Vec<_>, rayon::ThreadPoolBuildError>>()
         .context("starting the fit pools")?;
 
     let listener = tokio::net::TcpListener::bind(config.listen)

@@ -1208,7 +1208,14 @@ async fn transient_failures_retry_with_backoff_and_bad_input_fails_at_once() {
         "{:?}",
         start.elapsed()
     );
-    assert!(files_under(&server.data.join("blobs/jobs").join(&broken)).is_empty());
+    // The job's files go once it has failed (its status is published first, so a crash
+    // between the two cannot lose the photos of a job still to be retried).
+    let dir = server.data.join("blobs/jobs").join(&broken);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !files_under(&dir).is_empty() && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert!(files_under(&dir).is_empty(), "{:?}", files_under(&dir));
 }
 
 #[tokio::test]

@@ -46,9 +46,16 @@ pub struct App {
     pub running: Mutex<HashMap<String, Arc<std::sync::atomic::AtomicBool>>>,
     /// Permits for submissions being received (`limits.concurrent_uploads`).
     pub uploads: tokio::sync::Semaphore,
-    /// The pools fits run on, one per worker: threads at a lower CPU priority than the
-    /// HTTP reactor, so status requests stay fast while every core fits.
-    pub fit_pools: Vec<rayon::ThreadPool>,
+    /// The pools fits run on, per worker: threads at a lower CPU priority than the HTTP
+    /// reactor, so status requests stay fast while every core fits.
+    pub fit_pools: Vec<FitPools>,
+}
+
+/// A worker's pools: `wide` (one thread per core) for a fit that starts alone, `narrow`
+/// (one thread) for a fit that starts while others run.
+pub struct FitPools {
+    pub wide: rayon::ThreadPool,
+    pub narrow: rayon::ThreadPool,
 }
 
 pub type AppState = Arc<App>;

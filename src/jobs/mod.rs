@@ -69,10 +69,13 @@ type Produced = Result<Vec<String>, RunError>;
 /// Runs one attempt of a claimed job to its end.
 async fn attempt(app: &AppState, worker: &str, job: Claimed, pool: usize) {
     let cancel = Arc::new(AtomicBool::new(false));
-    app.running
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .insert(job.id.clone(), cancel.clone());
+    let alone = {
+        let mut running = app.running.lock().unwrap_or_else(|e| e.into_inner());
+        running.insert(job.id.clone(), cancel.clone());
+        running.len() == 1
+    };
+    let pools = &app.fit_pools[pool];
+    let pool = if alone { &pools.wide } else { &pools.narrow };
     run_attempt(app, worker, &job, &cancel, pool).await;
     let mut running = app.running.lock().unwrap_or_else(|e| e.into_inner());
     // Another attempt of the same job may have registered since (this one lost its lease).
@@ -94,7 +97,7 @@ async fn run_attempt(
     worker: &str,
     job: &Claimed,
     cancel: &Arc<AtomicBool>,
-    pool: usize,
+    pool: &rayon::ThreadPool,
 ) {
     let progress: Arc<Mutex<Option<(String, f64)>>> = Arc::default();
     let out = app.blobs.attempt_dir(&job.id, job.attempt);
@@ -119,7 +122,7 @@ async fn run_attempt(
             cancel: cancel.clone(),
             progress: progress.clone(),
         };
-        app.fit_pools[pool].spawn(move || {
+        pool.spawn(move || {
             let produced = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| work.run()))
                 .unwrap_or_else(|panic| {
                     let what = panic

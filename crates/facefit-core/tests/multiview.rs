@@ -705,3 +705,39 @@ fn the_symmetry_prior_symmetrises_the_landmarks() {
     let e = errors(&s, &on);
     assert!(e.rotation_deg < 2.0 && e.landmarks_mm < 2.0);
 }
+
+/// The spread of the σ = 1 px errors over noise draws (the fixed-seed cases above are
+/// single draws): per scheme, 16 draws on one subject, the worst camera of each. Slow in
+/// a debug build; run it as
+/// `cargo test --release -p facefit-core --test multiview -- --ignored --nocapture noise_draws`.
+#[test]
+#[ignore]
+fn noise_draws_spread() {
+    for (scheme, identity, seed) in [("facefit48", 5usize, 3u64), ("ibug68", 5, 3)] {
+        let s = scene(scheme, identity, 1.0, seed);
+        let (mut centre, mut rotation) = (Vec::new(), Vec::new());
+        for draw in 0..16u64 {
+            let obs = observe(&s, scheme, 1.0, 1000 + 17 * draw);
+            let e = errors(&s, &solve_model(scheme, &obs));
+            centre.push(e.centre_rel * 100.0);
+            rotation.push(e.rotation_deg);
+            assert!(
+                e.landmarks_mm < 1.5,
+                "{scheme} draw {draw}: {}",
+                e.landmarks_mm
+            );
+        }
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let max = |v: &[f64]| v.iter().copied().fold(0.0, f64::max);
+        eprintln!(
+            "{scheme} identity {identity}, 16 draws of σ = 1 px: worst camera centre mean \
+             {:.2}%, max {:.2}%, over 1% in {}; worst rotation mean {:.2}°, max {:.2}°",
+            mean(&centre),
+            max(&centre),
+            centre.iter().filter(|&&c| c > 1.0).count(),
+            mean(&rotation),
+            max(&rotation)
+        );
+        assert!(max(&rotation) < 1.0 && mean(&centre) < 1.0);
+    }
+}
