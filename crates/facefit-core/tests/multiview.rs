@@ -707,11 +707,9 @@ fn the_symmetry_prior_symmetrises_the_landmarks() {
 }
 
 /// The spread of the σ = 1 px errors over noise draws (the fixed-seed cases above are
-/// single draws): per scheme, 16 draws on one subject, the worst camera of each. Slow in
-/// a debug build; run it as
-/// `cargo test --release -p facefit-core --test multiview -- --ignored --nocapture noise_draws`.
+/// single draws): per scheme, 16 draws on one subject, the worst camera of each; the
+/// issue's 1% is met on average, not by every draw (`--nocapture` prints the figures).
 #[test]
-#[ignore]
 fn noise_draws_spread() {
     for (scheme, identity, seed) in [("facefit48", 5usize, 3u64), ("ibug68", 5, 3)] {
         let s = scene(scheme, identity, 1.0, seed);
