@@ -1581,11 +1581,11 @@ impl ModelPrior {
     }
 
     /// The solver of V = Λ + P, with Λ the 3×3-block-diagonal data part `v` (its blocks
-    /// stacked, 3n × 3) plus the
-    /// damping μ diag(V). P is I/σ_r² less rank K, so with Λ' = Λ + I/σ_r² and
-    /// C = (σ_r² I + BᵀB)⁻¹/σ_r², Woodbury gives V⁻¹ = Λ'⁻¹ + Y G⁻¹ Yᵀ with Y = Λ'⁻¹B
-    /// and G = C⁻¹ − BᵀΛ'⁻¹B = σ_r²(σ_r² I + BᵀB) − BᵀY, positive definite since
-    /// Λ'⁻¹ ≤ σ_r² I. A K×K Cholesky (K identity shapes) instead of a 3n×3n one.
+    /// stacked, 3n × 3) plus the damping μ diag(V). P is I/σ_r² less rank K, so with
+    /// Λ' = Λ + I/σ_r² and C = (σ_r² I + BᵀB)⁻¹/σ_r², Woodbury gives
+    /// V⁻¹ = Λ'⁻¹ + Y G⁻¹ Yᵀ with Y = Λ'⁻¹B and G = C⁻¹ − BᵀΛ'⁻¹B = σ_r²(σ_r² I + BᵀB) − BᵀY,
+    /// positive definite since Λ'⁻¹ ≤ σ_r² I. A K×K Cholesky (K principal directions)
+    /// instead of a 3n×3n one.
     fn solver(&self, v: &DMatrix<f64>, mu: f64) -> Option<LowRankSolver> {
         let blocks = v.nrows() / 3;
         let mut lam_inv = Vec::with_capacity(blocks);
@@ -1626,12 +1626,11 @@ struct LowRankSolver {
 impl LowRankSolver {
     /// W V⁻¹ Wᵀ = Σ_k W_k Λ'_k⁻¹ W_kᵀ + (L⁻¹ Yᵀ Wᵀ)ᵀ (L⁻¹ Yᵀ Wᵀ), G = L Lᵀ: one product
     /// with Yᵀ instead of the two a solve of Wᵀ takes.
-    fn schur(&self, w: &DMatrix<f64>) -> DMatrix<f64> {
+    fn schur(&self, w: &DMatrix<f64>) -> Option<DMatrix<f64>> {
         let z = self
             .g
             .l_dirty()
-            .solve_lower_triangular(&(&self.y_t * w.transpose()))
-            .unwrap_or_else(|| DMatrix::zeros(self.y_t.nrows(), w.nrows()));
+            .solve_lower_triangular(&(&self.y_t * w.transpose()))?;
         // W Λ'⁻¹, block by block, then one product with Wᵀ.
         let mut wl = DMatrix::<f64>::zeros(w.nrows(), w.ncols());
         for (k, li) in self.lam_inv.iter().enumerate() {
@@ -1641,7 +1640,7 @@ impl LowRankSolver {
                 }
             }
         }
-        z.transpose() * z + wl * w.transpose()
+        Some(z.transpose() * z + wl * w.transpose())
     }
 
     fn solve(&self, r: &DMatrix<f64>) -> DMatrix<f64> {
@@ -1670,9 +1669,9 @@ impl BlockSolver {
     }
 
     /// W V⁻¹ Wᵀ.
-    fn schur(&self, w: &DMatrix<f64>) -> DMatrix<f64> {
+    fn schur(&self, w: &DMatrix<f64>) -> Option<DMatrix<f64>> {
         match self {
-            BlockSolver::Dense(c) => w * c.solve(&w.transpose()),
+            BlockSolver::Dense(c) => Some(w * c.solve(&w.transpose())),
             BlockSolver::LowRank(l) => l.schur(w),
         }
     }
@@ -1824,20 +1823,14 @@ fn bundle_adjust(
         // Normal equations: camera block u, landmark blocks v_b, coupling w_b.
         let mut u = DMatrix::<f64>::zeros(c, c);
         let mut gc = DVector::<f64>::zeros(c);
-        // With the shape model the data part of the one block is 3×3-block-diagonal
+        // With the shape model the data part of its one block is 3×3-block-diagonal
         // (each observation sees one landmark): only the diagonal blocks are kept,
-        // stacked (3n × 3), column offset 0.
-        let block_col = |slot: usize| if model_prior.is_some() { 0 } else { 3 * slot };
+        // stacked (3n × 3).
+        let stacked = model_prior.is_some();
+        let block_col = |slot: usize| if stacked { 0 } else { 3 * slot };
         let mut v: Vec<DMatrix<f64>> = blocks
             .iter()
-            .map(|m| {
-                let cols = if model_prior.is_some() {
-                    3
-                } else {
-                    3 * m.len()
-                };
-                DMatrix::zeros(3 * m.len(), cols)
-            })
+            .map(|m| DMatrix::zeros(3 * m.len(), if stacked { 3 } else { 3 * m.len() }))
             .collect();
         let mut wb: Vec<DMatrix<f64>> = blocks
             .iter()
@@ -1967,7 +1960,11 @@ fn bundle_adjust(
                     ok = false;
                     break;
                 };
-                s -= solver.schur(&wb[b]);
+                let Some(schur) = solver.schur(&wb[b]) else {
+                    ok = false;
+                    break;
+                };
+                s -= schur;
                 rhs += &wb[b] * solver.solve_vector(&gb[b]);
                 v_inv.push(solver);
             }
