@@ -500,9 +500,16 @@ async fn jobs_survive_kill_9_and_each_completes_exactly_once() {
         let job = api.wait(id, Duration::from_secs(180)).await;
         assert_eq!(job["status"], "succeeded", "{job}");
         attempts += job["attempts"].as_i64().unwrap();
-        // Exactly one result: one attempt directory, the published one.
-        let files = files_under(&server.data.join("blobs/jobs").join(id));
+        // Exactly one result: one attempt directory, the published one. The photos go
+        // just after the job is published as succeeded, so give them a moment.
+        let dir = server.data.join("blobs/jobs").join(id);
         let published = format!("attempts/{}/", job["attempts"]);
+        let only_published = || files_under(&dir).iter().all(|f| f.starts_with(&published));
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while !only_published() && Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let files = files_under(&dir);
         assert!(
             files.iter().all(|f| f.starts_with(&published)),
             "{id}: {files:?} (published {published})"

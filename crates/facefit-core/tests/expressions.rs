@@ -14,7 +14,7 @@ use facefit_core::expressions::{
 use facefit_core::photo::{LinearRgb, encode_png};
 use facefit_core::raster::rasterize;
 use facefit_core::template::{self, PartKind, Template};
-use nalgebra::{Point3, Vector3};
+use nalgebra::{Matrix3, Point3, Vector3};
 
 fn fixture() -> &'static (Template, RegionWeights) {
     deform::default_prepared().expect("the built-in template decodes")
@@ -123,6 +123,54 @@ fn inverted_set(t: &Template, a: &[Point3<f64>], b: &[Point3<f64>]) -> Vec<bool>
             before.norm() > 0.0 && before.dot(&after) < 0.0
         })
         .collect()
+}
+
+/// Per triangle of `t`, the normal a shape moving template positions by `shape` asks of
+/// the fitted head `head`: the fit's exact deformation gradient of the triangle (two edges
+/// and the normal scaled by 1/√|n|, as Sumner & Popović frame it) applied to the template's
+/// moved triangle. `None` for a degenerate triangle.
+fn wanted_normals(
+    t: &Template,
+    head: &[Point3<f64>],
+    shape: &[Vector3<f32>],
+) -> Vec<Option<Vector3<f64>>> {
+    let rest = &t.mesh.positions;
+    let frame = |ps: &[Point3<f64>], [a, b, c]: [u32; 3]| {
+        let [a, b, c] = [a, b, c].map(|v| ps[v as usize]);
+        let n = (b - a).cross(&(c - a));
+        Matrix3::from_columns(&[b - a, c - a, n / n.norm().sqrt()])
+    };
+    t.mesh
+        .position_triangles()
+        .into_iter()
+        .map(|tri| {
+            let f = frame(head, tri) * frame(rest, tri).try_inverse()?;
+            let [a, b, c] = tri.map(|v| rest[v as usize] + shape[v as usize].cast::<f64>());
+            let n = (f * (b - a)).cross(&(f * (c - a)));
+            (n.iter().all(|x| x.is_finite()) && n.norm() > 0.0).then_some(n)
+        })
+        .collect()
+}
+
+/// How many triangles of `head` moved by `deltas` face away from their `wanted` normal
+/// (folded by the transfer), and how many turn more than 45° from it.
+fn transfer_folds(
+    t: &Template,
+    head: &[Point3<f64>],
+    deltas: &[Vector3<f32>],
+    wanted: &[Option<Vector3<f64>>],
+) -> (usize, usize) {
+    let (mut folded, mut far) = (0, 0);
+    for (tri, wanted) in t.mesh.position_triangles().into_iter().zip(wanted) {
+        let Some(wanted) = wanted else { continue };
+        let [a, b, c] = tri.map(|v| head[v as usize] + deltas[v as usize].cast::<f64>());
+        let n = (b - a).cross(&(c - a));
+        let cos = n.dot(wanted) / (n.norm() * wanted.norm());
+        // A NaN (a triangle squashed to nothing) counts against the transfer.
+        folded += usize::from(cos.is_nan() || cos <= 0.0);
+        far += usize::from(cos.is_nan() || cos <= std::f64::consts::FRAC_1_SQRT_2);
+    }
+    (folded, far)
 }
 
 #[test]
@@ -342,7 +390,7 @@ fn transferred_blendshapes_keep_the_topology_and_do_not_fold() {
         })
         .collect();
 
-    for (k, gain) in [(0, 1.0), (3, 3.0)] {
+    for (k, gain) in [(0, 1.0), (1, 2.0), (3, 3.0)] {
         let head = fitted(k, gain);
         let seen = visible_triangles(t, &head);
         let transforms = LocalTransforms::between(&t.mesh, &head);
@@ -357,9 +405,20 @@ fn transferred_blendshapes_keep_the_topology_and_do_not_fold() {
                 .clone()
         };
         let (mut visible, mut hidden, mut copied) = (Vec::new(), 0, 0);
+        let (mut folded, mut far, mut copied_far) = (Vec::new(), 0, 0);
         for (name, own) in names.iter().zip(&own_folds) {
             let target = carried(name);
             assert_eq!(target.len(), t.mesh.positions.len());
+            // Against the normal each triangle should have (the fit's map of the
+            // template's moved triangle): no triangle of any shape may face away from it,
+            // seen or hidden.
+            let wanted = wanted_normals(t, &head, &template_shape(name));
+            let (f, n) = transfer_folds(t, &head, &target, &wanted);
+            if f > 0 {
+                folded.push((name.to_string(), f));
+            }
+            far += n;
+            copied_far += transfer_folds(t, &head, &template_shape(name), &wanted).1;
             let new_folds = |d: &[Vector3<f32>]| -> Vec<bool> {
                 inverted_set(t, &head, &with(&head, d))
                     .iter()
@@ -381,9 +440,16 @@ fn transferred_blendshapes_keep_the_topology_and_do_not_fold() {
             }
         }
         eprintln!(
-            "identity {k} ×{gain}: triangles newly inverted at full weight (beyond the template's \
-             own shape): visible {visible:?}, hidden inside the mouth/eyes {hidden}; \
-             deltas copied unturned: visible {copied}"
+            "identity {k} ×{gain}: triangles facing away from the normal the shape gives them: \
+             {folded:?}; turned > 45° from it: {far} (deltas copied unturned: {copied_far}); \
+             normal turned > 90° from the fitted neutral (beyond the template's own shape): \
+             visible {visible:?}, hidden inside the mouth/eyes {hidden}; deltas copied \
+             unturned: visible {copied}"
+        );
+        assert!(folded.is_empty(), "identity {k} ×{gain}: folded {folded:?}");
+        assert!(
+            far < copied_far,
+            "identity {k} ×{gain}: {far} triangles > 45° off, copying gives {copied_far}"
         );
         // A realistic head (1σ): no more visible folds than copying the deltas unturned.
         // An extreme one (3σ): a handful (eyelids, lip rolls), of ~48,000 triangles.

@@ -1,18 +1,24 @@
-//! Blendshape transfer: the template's expression shapes carried onto a fitted head.
+//! Blendshape transfer: the template's expression shapes carried onto a fitted head,
+//! by deformation transfer (Sumner & Popović 2004) in its gradient-domain form.
 //!
 //! A shape is a displacement per template position, made for the template's neutral
-//! face. On a fitted head each displacement is turned and scaled the way the fit turned
-//! and scaled the skin round that position. The fit's gradient `F` is estimated at each
-//! position from its one-ring (least squares, regularised towards the fit's overall
-//! scale where the ring is flat), then diffused along the surface by
-//! [`SMOOTHING_PASSES`] one-ring averages: one-ring gradients alone are noisy where the
-//! surface folds back on itself (lips, eyelids, nostrils) and at the sharp bumps the
-//! region-wise fit makes at its finest landmarks, and neighbouring deltas turned by
-//! different rotations tear the shape. The smoothed `F` is split by polar decomposition
-//! `F = R S`, and the delta becomes `σ R δ` with σ = `∛det F`. Keeping only rotation and
-//! isotropic scale (not the full stretch of `F`) is deliberate: a sheared delta can fold
-//! an eyelid where a turned one cannot; both are bounded ([`MAX_TURN_DEG`],
-//! [`SCALE_RANGE`]).
+//! face. Template and fitted head share their triangles, so each triangle has an exact
+//! deformation gradient `F_j` from the template to the fit. On the fitted head an edge
+//! of triangle `j` should change by `F_j` applied to the change the shape makes to the
+//! template's edge: the moved fitted triangle is then the fit's map of the moved template
+//! triangle, which faces the way the template's moved triangle faces. The carried deltas
+//! are the least-squares integral of those edge changes, solved per shape
+//! by conjugate gradients, and any triangle that still comes out facing away from its
+//! wanted normal is stiffened and solved again.
+//!
+//! The first guess, and a weak prior of the solve, is each delta turned and scaled the
+//! way the fit turned and scaled the skin round its position: the fit's gradient at each
+//! position from its one-ring (least squares, regularised towards the fit's overall scale
+//! where the ring is flat), diffused along the surface by [`SMOOTHING_PASSES`] one-ring
+//! averages, split by polar decomposition `F = R S`; the delta becomes `σ R δ` with
+//! σ = `∛det F`, both bounded ([`MAX_TURN_DEG`], [`SCALE_RANGE`]). On its own that guess
+//! folds slivers at the mouth corners and in the lip rolls, where neighbouring deltas
+//! turned by slightly different rotations disagree; the solve reconciles them.
 
 use nalgebra::{Matrix3, Point3, Vector3};
 use rayon::prelude::*;
@@ -21,11 +27,14 @@ use crate::mesh::{Mesh, MorphTarget};
 use crate::regions::EdgeGraph;
 use crate::template::ShapeSet;
 
-/// Per position, the rotation-and-scale `σ R` that carries a template delta onto the
-/// fitted head.
+/// What carries template shapes onto one fitted head: per position the rotation and
+/// scale `σ R` of the fit there (the first guess, and the prior of the solve), and per
+/// triangle the fit's exact deformation gradient with the screened Poisson system that
+/// [`LocalTransforms::carry`] solves.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LocalTransforms {
     pub transforms: Vec<Matrix3<f32>>,
+    poisson: Poisson,
 }
 
 impl LocalTransforms {
@@ -69,19 +78,24 @@ impl LocalTransforms {
             .par_iter()
             .map(|f| rotation_and_scale(f, scale))
             .collect();
-        LocalTransforms { transforms }
+        LocalTransforms {
+            transforms,
+            poisson: Poisson::new(mesh, &rings, fitted, scale),
+        }
     }
 
     /// Shape `i` of `set`, carried over: one delta per position, zero where the shape
     /// does not move the template.
     pub fn carry(&self, set: &ShapeSet<'_>, i: usize) -> Vec<Vector3<f32>> {
-        let mut deltas = set.decode(i);
-        for (d, t) in deltas.iter_mut().zip(&self.transforms) {
-            if *d != Vector3::zeros() {
-                *d = t * *d;
-            }
-        }
-        deltas
+        let mut shape = self.poisson.shape(&set.decode(i), &self.transforms);
+        self.poisson.solve(&mut shape);
+        shape.solution.iter().map(|d| d.cast::<f32>()).collect()
+    }
+
+    /// Every shape of `set`, carried over, in the set's order.
+    pub fn carry_all(&self, set: &ShapeSet<'_>) -> Vec<Vec<Vector3<f32>>> {
+        let all: Vec<usize> = (0..set.len()).collect();
+        all.par_iter().map(|&i| self.carry(set, i)).collect()
     }
 }
 
@@ -130,10 +144,7 @@ pub fn transfer_shapes(
     transforms: &LocalTransforms,
     names: ShapeNames,
 ) -> Vec<MorphTarget> {
-    let carried: Vec<Vec<Vector3<f32>>> = (0..set.len())
-        .into_par_iter()
-        .map(|i| transforms.carry(set, i))
-        .collect();
+    let carried = transforms.carry_all(set);
     let mut targets: Vec<MorphTarget> = Vec::with_capacity(set.len());
     for (name, deltas) in set.names().zip(carried) {
         let name = match names {
@@ -147,6 +158,389 @@ pub fn transfer_shapes(
     }
     targets
 }
+
+/// Weight of the pull towards the turned deltas, relative to each position's own
+/// stiffness in the gradient term.
+pub const PRIOR_WEIGHT: f64 = 0.05;
+
+/// Rings of positions round a shape's solved part that the solve may move too.
+pub const HALO_RINGS: usize = 3;
+
+/// Template deltas from which a position is solved for, metres: where the template moves
+/// a position less (and outside the halo), the turned delta is kept as it is.
+pub const SOLVE_FROM: f32 = 3e-4;
+
+/// The screened Poisson system of deformation transfer on one fitted head.
+///
+/// Per triangle `j`, the fit's deformation gradient `F_j` maps the template's neutral
+/// triangle onto the fitted one exactly (Sumner & Popović's frame: two edges and the
+/// normal scaled by the inverse square root of twice the area). A template shape moves
+/// the ends of an edge by `δ_a`, `δ_b`; on the fitted head that edge should change by
+/// `F_j (δ_b − δ_a)`, so that the deformed fitted triangle is `F_j` applied to the
+/// deformed template triangle, which folds only where the template's own shape folds.
+/// The carried deltas `d` minimise
+///
+/// ```text
+/// Σ_j w_j Σ_(a,b)∈j |d_b − d_a − F_j (δ_b − δ_a)|²  +  ε Σ_i D_i |d_i − σR_i δ_i|²
+/// ```
+///
+/// with `w_j` the inverse sum of squared edge lengths of the fitted triangle (every
+/// triangle counts alike, whatever its size: slivers in the lips and eyelids are where
+/// folds start), `D_i` the diagonal of the gradient term and `ε` = [`PRIOR_WEIGHT`]. The
+/// prior pins what the gradients leave free (a part that moves as a whole, such as an
+/// eyeball, has no still neighbour) and screens the solve, so that a correction dies out
+/// within a few rings. Unknowns are the positions the shape moves by at least
+/// [`SOLVE_FROM`] and [`HALO_RINGS`] rings round them; every other position keeps its
+/// turned delta (zero where the shape does not move it), so the back of the head stays
+/// exactly still. A triangle whose solved normal faces away from `F_j` applied to the
+/// template's moved triangle has its weight multiplied by [`STIFFENING`] and the shape is
+/// solved again, at most [`STIFFENING_ROUNDS`] times.
+#[derive(Debug, Clone, PartialEq)]
+struct Poisson {
+    triangles: Vec<[u32; 3]>,
+    rest: Vec<Point3<f64>>,
+    fitted: Vec<Point3<f64>>,
+    /// Per triangle, `F_j` and `w_j` (zero for a degenerate triangle).
+    gradients: Vec<Matrix3<f64>>,
+    weights: Vec<f64>,
+    /// The gradient term as a symmetric matrix: per position its neighbours and the
+    /// (positive) coupling weights, compressed rows; and its diagonal.
+    start: Vec<u32>,
+    neighbours: Vec<u32>,
+    couplings: Vec<f64>,
+    diagonal: Vec<f64>,
+}
+
+impl Poisson {
+    fn new(mesh: &Mesh, rings: &EdgeGraph, fitted: &[Point3<f64>], scale: f64) -> Poisson {
+        let rest = &mesh.positions;
+        let n = rest.len();
+        let triangles = mesh.position_triangles();
+        let frame = |ps: &[Point3<f64>], [a, b, c]: [u32; 3]| {
+            let (a, b, c) = (ps[a as usize], ps[b as usize], ps[c as usize]);
+            let (e1, e2) = (b - a, c - a);
+            let normal = e1.cross(&e2);
+            let length = normal.norm();
+            (
+                Matrix3::from_columns(&[e1, e2, normal / length.sqrt()]),
+                length,
+            )
+        };
+        let (gradients, weights): (Vec<Matrix3<f64>>, Vec<f64>) = triangles
+            .par_iter()
+            .map(|&tri| {
+                let (source, source_area) = frame(rest, tri);
+                let (target, target_area) = frame(fitted, tri);
+                let inverse = source.try_inverse().filter(|_| source_area > 0.0);
+                match inverse {
+                    Some(inverse) if target_area > 0.0 => {
+                        let [a, b, c] = tri.map(|v| fitted[v as usize]);
+                        let lengths = (b - a).norm_squared()
+                            + (c - b).norm_squared()
+                            + (a - c).norm_squared();
+                        (target * inverse, 1.0 / lengths)
+                    }
+                    _ => (Matrix3::identity() * scale, 0.0),
+                }
+            })
+            .unzip();
+        // The gradient term's rows have the mesh's edge rings as their pattern.
+        let mut start = Vec::with_capacity(n + 1);
+        start.push(0u32);
+        let mut neighbours = Vec::with_capacity(2 * 3 * triangles.len());
+        for p in 0..n {
+            neighbours.extend(rings.neighbours(p).iter().map(|&(q, _)| q));
+            start.push(neighbours.len() as u32);
+        }
+        let mut couplings = vec![0.0f64; neighbours.len()];
+        let mut diagonal = vec![0.0; n];
+        let entry = |a: u32, b: u32| {
+            let row = &neighbours[start[a as usize] as usize..start[a as usize + 1] as usize];
+            row.binary_search(&b)
+                .ok()
+                .map(|k| start[a as usize] as usize + k)
+        };
+        for (tri, &w) in triangles.iter().zip(&weights) {
+            for (a, b) in [(tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])] {
+                if a == b || w == 0.0 {
+                    continue;
+                }
+                for (from, to) in [(a, b), (b, a)] {
+                    if let Some(k) = entry(from, to) {
+                        couplings[k] += w;
+                        diagonal[from as usize] += w;
+                    }
+                }
+            }
+        }
+        Poisson {
+            triangles,
+            rest: rest.clone(),
+            fitted: fitted.to_vec(),
+            gradients,
+            weights,
+            start,
+            neighbours,
+            couplings,
+            diagonal,
+        }
+    }
+
+    fn row(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        let (from, to) = (self.start[i] as usize, self.start[i + 1] as usize);
+        self.neighbours[from..to]
+            .iter()
+            .zip(&self.couplings[from..to])
+            .map(|(&j, &w)| (j as usize, w))
+    }
+
+    /// The three edges of triangle `j`, as (from, to) positions: 0→1, 1→2, 2→0.
+    fn edges(&self, j: usize) -> [(usize, usize); 3] {
+        let [a, b, c] = self.triangles[j].map(|v| v as usize);
+        [(a, b), (b, c), (c, a)]
+    }
+
+    /// One shape's system: template `deltas`, turned per position by `transforms` for
+    /// the first guess.
+    fn shape(&self, deltas: &[Vector3<f32>], transforms: &[Matrix3<f32>]) -> ShapeSystem {
+        let n = deltas.len();
+        let delta = |v: usize| deltas[v].cast::<f64>();
+        let moving: Vec<bool> = deltas.iter().map(|d| *d != Vector3::zeros()).collect();
+        let mut active: Vec<bool> = deltas.iter().map(|d| d.norm() >= SOLVE_FROM).collect();
+        let touched: Vec<usize> = (0..self.triangles.len())
+            .filter(|&j| {
+                self.weights[j] > 0.0 && self.triangles[j].iter().any(|&v| moving[v as usize])
+            })
+            .collect();
+        let wanted = touched
+            .iter()
+            .map(|&j| {
+                self.edges(j)
+                    .map(|(a, b)| self.gradients[j] * (delta(b) - delta(a)))
+            })
+            .collect();
+        let ideal = touched
+            .iter()
+            .map(|&j| {
+                let [a, b, c] =
+                    self.triangles[j].map(|v| self.rest[v as usize] + delta(v as usize));
+                let f = &self.gradients[j];
+                (f * (b - a)).cross(&(f * (c - a)))
+            })
+            .collect();
+        // The halo: positions the correction may reach.
+        let mut frontier: Vec<usize> = (0..n).filter(|&i| active[i]).collect();
+        for _ in 0..HALO_RINGS {
+            let mut next = Vec::new();
+            for &i in &frontier {
+                for (j, _) in self.row(i) {
+                    if !active[j] {
+                        active[j] = true;
+                        next.push(j);
+                    }
+                }
+            }
+            frontier = next;
+        }
+        let guess: Vec<Vector3<f64>> = deltas
+            .iter()
+            .zip(transforms)
+            .map(|(d, t)| (t * d).cast::<f64>())
+            .collect();
+        let solution = guess.clone();
+        ShapeSystem {
+            extra: vec![0.0; touched.len()],
+            touched,
+            wanted,
+            ideal,
+            active,
+            guess,
+            solution,
+        }
+    }
+
+    /// Solves `shape`, stiffening the triangles that come out folded and solving again
+    /// until none is or [`STIFFENING_ROUNDS`] pass.
+    fn solve(&self, shape: &mut ShapeSystem) {
+        let n = self.diagonal.len();
+        let rows: Vec<usize> = (0..n).filter(|&i| shape.active[i]).collect();
+        let m = rows.len();
+        if m == 0 {
+            return;
+        }
+        let mut local = vec![usize::MAX; n];
+        for (k, &i) in rows.iter().enumerate() {
+            local[i] = k;
+        }
+        let (mut start, mut neighbour, mut coupling) =
+            (Vec::with_capacity(m + 1), Vec::new(), Vec::new());
+        start.push(0usize);
+        for &i in &rows {
+            for (j, w) in self.row(i) {
+                if local[j] != usize::MAX {
+                    neighbour.push(local[j]);
+                    coupling.push(w);
+                }
+            }
+            start.push(neighbour.len());
+        }
+        let edges = |j: usize| self.edges(j).map(|(a, b)| (local[a], local[b]));
+        let mut x: Vec<Vector3<f64>> = rows.iter().map(|&i| shape.solution[i]).collect();
+        for _ in 0..=STIFFENING_ROUNDS {
+            let mut diag: Vec<f64> = rows
+                .iter()
+                .map(|&i| self.diagonal[i] * (1.0 + PRIOR_WEIGHT))
+                .collect();
+            let mut b: Vec<Vector3<f64>> = rows
+                .iter()
+                .map(|&i| {
+                    let held: Vector3<f64> = self
+                        .row(i)
+                        .filter(|&(j, _)| local[j] == usize::MAX)
+                        .map(|(j, w)| shape.guess[j] * w)
+                        .sum();
+                    shape.guess[i] * (PRIOR_WEIGHT * self.diagonal[i]) + held
+                })
+                .collect();
+            let mut stiff = Vec::new();
+            for (t, &j) in shape.touched.iter().enumerate() {
+                let (w, extra) = (self.weights[j] + shape.extra[t], shape.extra[t]);
+                for (((from, to), g), (a, c)) in edges(j)
+                    .into_iter()
+                    .zip(&shape.wanted[t])
+                    .zip(self.edges(j))
+                {
+                    // A held end enters the stiffening's coupling as a known value.
+                    if to != usize::MAX {
+                        b[to] += g * w;
+                        diag[to] += extra;
+                        if from == usize::MAX {
+                            b[to] += shape.guess[a] * extra;
+                        }
+                    }
+                    if from != usize::MAX {
+                        b[from] -= g * w;
+                        diag[from] += extra;
+                        if to == usize::MAX {
+                            b[from] += shape.guess[c] * extra;
+                        }
+                    }
+                }
+                if extra > 0.0 {
+                    stiff.push((j, extra));
+                }
+            }
+            let apply = |x: &[Vector3<f64>], y: &mut [Vector3<f64>]| {
+                for k in 0..m {
+                    let mut acc = x[k] * diag[k];
+                    for e in start[k]..start[k + 1] {
+                        acc -= x[neighbour[e]] * coupling[e];
+                    }
+                    y[k] = acc;
+                }
+                for &(j, extra) in &stiff {
+                    for (from, to) in edges(j) {
+                        if from != usize::MAX && to != usize::MAX {
+                            y[from] -= x[to] * extra;
+                            y[to] -= x[from] * extra;
+                        }
+                    }
+                }
+            };
+            conjugate_gradient(&apply, &diag, &b, &mut x);
+            for (k, &i) in rows.iter().enumerate() {
+                shape.solution[i] = x[k];
+            }
+            if !shape.stiffen_folds(self) {
+                break;
+            }
+        }
+    }
+}
+
+/// One shape's part of the transfer solve.
+struct ShapeSystem {
+    /// The triangles the shape moves (those of positive weight), per edge (0→1, 1→2,
+    /// 2→0) the change it asks of the fitted edge, the normal the moved triangle should
+    /// have, and the extra weight of a triangle stiffened for having folded.
+    touched: Vec<usize>,
+    wanted: Vec<[Vector3<f64>; 3]>,
+    ideal: Vec<Vector3<f64>>,
+    extra: Vec<f64>,
+    /// Per position: whether it may move (the moving part and its halo), the turned
+    /// delta (the prior), and the current solution (zero where it may not move).
+    active: Vec<bool>,
+    guess: Vec<Vector3<f64>>,
+    solution: Vec<Vector3<f64>>,
+}
+
+impl ShapeSystem {
+    /// Stiffens every triangle the current solution folds (its normal facing away from
+    /// the one the shape gives it); whether there was one.
+    fn stiffen_folds(&mut self, poisson: &Poisson) -> bool {
+        let moved = |v: u32| poisson.fitted[v as usize] + self.solution[v as usize];
+        let mut folded = false;
+        for (t, &j) in self.touched.iter().enumerate() {
+            let [a, b, c] = poisson.triangles[j].map(moved);
+            if (b - a).cross(&(c - a)).dot(&self.ideal[t]) <= 0.0 {
+                folded = true;
+                let w = poisson.weights[j];
+                self.extra[t] = (w + self.extra[t]) * STIFFENING - w;
+            }
+        }
+        folded
+    }
+}
+
+/// Rounds of stiffening folded triangles, and the factor each round multiplies their
+/// weight by.
+pub const STIFFENING_ROUNDS: usize = 6;
+pub const STIFFENING: f64 = 8.0;
+
+/// A linear map on one vector per position, writing into its second argument.
+type Apply<'a> = &'a dyn Fn(&[Vector3<f64>], &mut [Vector3<f64>]);
+
+/// Jacobi-preconditioned conjugate gradients on `A x = b` (`A` symmetric positive
+/// definite, applied by `apply`, with diagonal `diag`; one system per coordinate, solved
+/// together), from the `x` given.
+fn conjugate_gradient(apply: Apply<'_>, diag: &[f64], b: &[Vector3<f64>], x: &mut [Vector3<f64>]) {
+    let dot = |u: &[Vector3<f64>], v: &[Vector3<f64>]| -> f64 {
+        u.iter().zip(v).map(|(a, b)| a.dot(b)).sum()
+    };
+    let mut ap = vec![Vector3::zeros(); b.len()];
+    apply(x, &mut ap);
+    let mut r: Vec<Vector3<f64>> = b.iter().zip(&ap).map(|(b, a)| b - a).collect();
+    let mut z: Vec<Vector3<f64>> = r.iter().zip(diag).map(|(r, d)| r / *d).collect();
+    let mut p = z.clone();
+    let mut rz = dot(&r, &z);
+    let target = CG_TOLERANCE * CG_TOLERANCE * dot(b, b);
+    for _ in 0..CG_MAX_ITERATIONS {
+        if dot(&r, &r) <= target {
+            return;
+        }
+        apply(&p, &mut ap);
+        let alpha = rz / dot(&p, &ap);
+        if !alpha.is_finite() {
+            return;
+        }
+        for k in 0..b.len() {
+            x[k] += p[k] * alpha;
+            r[k] -= ap[k] * alpha;
+            z[k] = r[k] / diag[k];
+        }
+        let next = dot(&r, &z);
+        let beta = next / rz;
+        rz = next;
+        for (p, z) in p.iter_mut().zip(&z) {
+            *p = z + *p * beta;
+        }
+    }
+}
+
+/// Residual, relative to the right-hand side, at which a solve stops, and the
+/// most iterations a solve takes.
+const CG_TOLERANCE: f64 = 1e-3;
+const CG_MAX_ITERATIONS: usize = 300;
 
 /// One-ring averaging passes over the gradient field: a diffusion over some six rings
 /// (about a centimetre of the face).
