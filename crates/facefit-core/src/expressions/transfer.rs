@@ -80,7 +80,7 @@ impl LocalTransforms {
             .collect();
         LocalTransforms {
             transforms,
-            poisson: Poisson::new(mesh, &rings, fitted, scale),
+            poisson: Poisson::new(mesh, &rings, fitted),
         }
     }
 
@@ -212,7 +212,7 @@ struct Poisson {
 }
 
 impl Poisson {
-    fn new(mesh: &Mesh, rings: &EdgeGraph, fitted: &[Point3<f64>], scale: f64) -> Poisson {
+    fn new(mesh: &Mesh, rings: &EdgeGraph, fitted: &[Point3<f64>]) -> Poisson {
         let rest = &mesh.positions;
         let n = rest.len();
         let triangles = mesh.position_triangles();
@@ -240,7 +240,8 @@ impl Poisson {
                             + (a - c).norm_squared();
                         (target * inverse, 1.0 / lengths)
                     }
-                    _ => (Matrix3::identity() * scale, 0.0),
+                    // Never used: a triangle of weight zero takes no part in a solve.
+                    _ => (Matrix3::identity(), 0.0),
                 }
             })
             .unzip();
@@ -386,22 +387,24 @@ impl Poisson {
         }
         let edges = |j: usize| self.edges(j).map(|(a, b)| (local[a], local[b]));
         let mut x: Vec<Vector3<f64>> = rows.iter().map(|&i| shape.solution[i]).collect();
+        // The prior, and the pull of the neighbours that keep their turned deltas.
+        let fixed: Vec<Vector3<f64>> = rows
+            .iter()
+            .map(|&i| {
+                let held: Vector3<f64> = self
+                    .row(i)
+                    .filter(|&(j, _)| local[j] == usize::MAX)
+                    .map(|(j, w)| shape.guess[j] * w)
+                    .sum();
+                shape.guess[i] * (PRIOR_WEIGHT * self.diagonal[i]) + held
+            })
+            .collect();
         for _ in 0..=STIFFENING_ROUNDS {
             let mut diag: Vec<f64> = rows
                 .iter()
                 .map(|&i| self.diagonal[i] * (1.0 + PRIOR_WEIGHT))
                 .collect();
-            let mut b: Vec<Vector3<f64>> = rows
-                .iter()
-                .map(|&i| {
-                    let held: Vector3<f64> = self
-                        .row(i)
-                        .filter(|&(j, _)| local[j] == usize::MAX)
-                        .map(|(j, w)| shape.guess[j] * w)
-                        .sum();
-                    shape.guess[i] * (PRIOR_WEIGHT * self.diagonal[i]) + held
-                })
-                .collect();
+            let mut b = fixed.clone();
             let mut stiff = Vec::new();
             for (t, &j) in shape.touched.iter().enumerate() {
                 let (w, extra) = (self.weights[j] + shape.extra[t], shape.extra[t]);
