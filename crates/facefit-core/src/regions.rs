@@ -7,6 +7,8 @@
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
+use rayon::prelude::*;
+
 use crate::mesh::Mesh;
 
 /// A functional region. "Left" is the subject's left (+X in facefit's head frame).
@@ -87,35 +89,69 @@ impl EdgeGraph {
     /// Builds the graph from the triangles `t` for which `keep(t)` holds.
     pub fn new(mesh: &Mesh, keep: impl Fn(usize) -> bool) -> Self {
         let n = mesh.positions.len();
-        let mut edges: Vec<(u32, u32)> = Vec::with_capacity(mesh.triangles.len() * 6);
-        for (t, tri) in mesh.triangles.iter().enumerate() {
-            if !keep(t) {
-                continue;
-            }
-            let p = tri.map(|v| mesh.vertex_position[v as usize]);
-            for (a, b) in [(p[0], p[1]), (p[1], p[2]), (p[2], p[0])] {
-                if a != b {
-                    edges.push((a, b));
-                    edges.push((b, a));
-                }
-            }
-        }
-        edges.sort_unstable();
-        edges.dedup();
+        let kept = || {
+            mesh.triangles
+                .iter()
+                .enumerate()
+                .filter(|&(t, _)| keep(t))
+                .flat_map(|(_, tri)| {
+                    let p = tri.map(|v| mesh.vertex_position[v as usize]);
+                    [(p[0], p[1]), (p[1], p[2]), (p[2], p[0])]
+                })
+                .filter(|(a, b)| a != b)
+        };
+        // Bucket both directions of every edge by their first end, then sort and dedup
+        // each (short) row: the rows come out as a sort of all edges would give them.
         let mut start = vec![0usize; n + 1];
-        for &(a, _) in &edges {
+        for (a, b) in kept() {
             start[a as usize + 1] += 1;
+            start[b as usize + 1] += 1;
         }
         for i in 0..n {
             start[i + 1] += start[i];
         }
-        let neighbours = edges
-            .iter()
-            .map(|&(a, b)| {
-                let d = (mesh.positions[a as usize] - mesh.positions[b as usize]).norm();
-                (b, d)
+        let mut fill = start.clone();
+        let mut ends = vec![0u32; start[n]];
+        for (a, b) in kept() {
+            for (from, to) in [(a, b), (b, a)] {
+                ends[fill[from as usize]] = to;
+                fill[from as usize] += 1;
+            }
+        }
+        // Each row sorted and deduplicated on its own, in parallel.
+        let mut rows: Vec<&mut [u32]> = Vec::with_capacity(n);
+        let mut rest = ends.as_mut_slice();
+        for p in 0..n {
+            let (row, tail) = rest.split_at_mut(start[p + 1] - start[p]);
+            rows.push(row);
+            rest = tail;
+        }
+        let distinct: Vec<usize> = rows
+            .par_iter_mut()
+            .map(|row| {
+                row.sort_unstable();
+                let mut kept = 0;
+                for k in 0..row.len() {
+                    if k == 0 || row[k] != row[kept - 1] {
+                        row[kept] = row[k];
+                        kept += 1;
+                    }
+                }
+                kept
             })
             .collect();
+        let neighbours: Vec<(u32, f64)> = (0..n)
+            .into_par_iter()
+            .flat_map_iter(|p| {
+                let row = &ends[start[p]..start[p] + distinct[p]];
+                row.iter()
+                    .map(move |&q| (q, (mesh.positions[p] - mesh.positions[q as usize]).norm()))
+            })
+            .collect();
+        start[0] = 0;
+        for p in 0..n {
+            start[p + 1] = start[p] + distinct[p];
+        }
         Self { start, neighbours }
     }
 
@@ -249,6 +285,37 @@ mod tests {
             assert_eq!(r.id() as usize, id);
         }
         assert_eq!(Region::from_id(9), None);
+    }
+
+    #[test]
+    fn rows_are_the_sorted_distinct_edge_ends_of_the_kept_triangles() {
+        let mut m = strip(5);
+        // A degenerate triangle and one repeated with the other winding.
+        m.triangles.push([4, 4, 5]);
+        m.triangles.push([0, 3, 2]);
+        m.smoothing_groups.extend([1, 1]);
+        let keep = |t: usize| t != 3;
+        let g = EdgeGraph::new(&m, keep);
+        let mut expected = vec![std::collections::BTreeSet::new(); m.positions.len()];
+        for (_, tri) in m.triangles.iter().enumerate().filter(|&(t, _)| keep(t)) {
+            for (a, b) in [(tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])] {
+                if a != b {
+                    expected[a as usize].insert(b);
+                    expected[b as usize].insert(a);
+                }
+            }
+        }
+        for (p, want) in expected.iter().enumerate() {
+            let got: Vec<u32> = g.neighbours(p).iter().map(|&(q, _)| q).collect();
+            assert_eq!(
+                got,
+                want.iter().copied().collect::<Vec<_>>(),
+                "position {p}"
+            );
+            for &(q, d) in g.neighbours(p) {
+                assert_eq!(d, (m.positions[p] - m.positions[q as usize]).norm());
+            }
+        }
     }
 
     #[test]

@@ -12,6 +12,7 @@ pub mod rig;
 pub mod transfer;
 
 use nalgebra::{Point3, Vector3};
+use rayon::prelude::*;
 
 use crate::deform::RegionWeights;
 use crate::gltf::MorphAnimation;
@@ -196,21 +197,29 @@ pub fn morph_targets(
     positions: &[Point3<f64>],
     options: &ExpressionOptions,
 ) -> Result<Vec<MorphTarget>, ExpressionError> {
-    let mut targets = Vec::new();
-    if options.muscles {
+    // The muscle rig and the transfer are independent: each fills the cores the other's
+    // serial set-up leaves idle.
+    let muscles = || -> Result<Vec<MorphTarget>, ExpressionError> {
+        if !options.muscles {
+            return Ok(Vec::new());
+        }
         let rig = Rig::build(template, weights, positions)?;
-        targets.extend(Expression::ALL.iter().map(|&e| {
-            MorphTarget {
+        Ok(Expression::ALL
+            .par_iter()
+            .map(|&e| MorphTarget {
                 name: e.name().to_string(),
                 deltas: rig
                     .field(positions, &e.activation())
                     .iter()
                     .map(|d| d.cast::<f32>())
                     .collect(),
-            }
-        }));
-    }
-    if let (true, Some(set)) = (options.blendshapes, shapes) {
+            })
+            .collect())
+    };
+    let blendshapes = || -> Result<Vec<MorphTarget>, ExpressionError> {
+        let (true, Some(set)) = (options.blendshapes, shapes) else {
+            return Ok(Vec::new());
+        };
         if positions.len() != template.mesh.positions.len() {
             return Err(RigError::PositionCount {
                 positions: positions.len(),
@@ -219,18 +228,23 @@ pub fn morph_targets(
             .into());
         }
         let transforms = LocalTransforms::between(&template.mesh, positions);
-        for t in transfer_shapes(set, &transforms, options.names) {
-            if targets.iter().any(|e| e.name == t.name) {
-                return Err(ExpressionError::DuplicateName(t.name));
+        Ok(transfer_shapes(set, &transforms, options.names))
+    };
+    let (muscles, blendshapes) = rayon::join(muscles, blendshapes);
+    let mut targets = muscles?;
+    for t in blendshapes? {
+        if targets.iter().any(|e| e.name == t.name) {
+            return Err(ExpressionError::DuplicateName(t.name));
+        }
+        targets.push(t);
+    }
+    targets.par_iter_mut().for_each(|target| {
+        for d in &mut target.deltas {
+            if d.norm_squared() < MIN_DELTA * MIN_DELTA {
+                *d = Vector3::zeros();
             }
-            targets.push(t);
         }
-    }
-    for d in targets.iter_mut().flat_map(|t| t.deltas.iter_mut()) {
-        if d.norm_squared() < MIN_DELTA * MIN_DELTA {
-            *d = Vector3::zeros();
-        }
-    }
+    });
     Ok(targets)
 }
 

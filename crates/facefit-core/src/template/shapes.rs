@@ -63,29 +63,23 @@ impl<'a> ShapeSet<'a> {
     pub fn decode(&self, i: usize) -> Vec<Vector3<f32>> {
         let s = &self.shapes[i];
         let width = usize::from(self.bits / 8);
-        let value = |k: usize| -> Vector3<f32> {
-            let at = |c: usize| {
-                let b = &s.values[(3 * k + c) * width..];
-                let q = if width == 1 {
-                    f32::from(b[0] as i8)
+        let values = s.values.chunks_exact(3 * width).map(|c| {
+            let q = |k: usize| {
+                if width == 1 {
+                    f32::from(c[k] as i8)
                 } else {
-                    f32::from(i16::from_le_bytes([b[0], b[1]]))
-                };
-                q * s.scale
+                    f32::from(i16::from_le_bytes([c[2 * k], c[2 * k + 1]]))
+                }
             };
-            Vector3::new(at(0), at(1), at(2))
-        };
+            Vector3::new(q(0) * s.scale, q(1) * s.scale, q(2) * s.scale)
+        });
         let mut out = vec![Vector3::zeros(); self.positions];
         match s.indices {
-            None => {
-                for (k, d) in out.iter_mut().enumerate() {
-                    *d = value(k);
-                }
-            }
+            None => out.iter_mut().zip(values).for_each(|(d, v)| *d = v),
             Some(ix) => {
-                for (k, chunk) in ix.chunks_exact(4).enumerate() {
+                for (chunk, v) in ix.chunks_exact(4).zip(values) {
                     let p = u32::from_le_bytes([chunk[0], chunk[1], chunk[2], chunk[3]]);
-                    out[p as usize] = value(k);
+                    out[p as usize] = v;
                 }
             }
         }
