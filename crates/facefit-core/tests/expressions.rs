@@ -506,3 +506,71 @@ fn morph_targets_of_a_fitted_head_carry_both_kinds_with_arkit_names() {
     let happy = &targets[0].deltas[landmark(t, "mouth_corner_l")];
     assert!(happy.y > 0.003, "{happy:?}");
 }
+
+/// Cosine of the turn (30°) past which a forehead triangle counts as creased.
+const CREASE_COS: f64 = 0.866;
+
+/// Skin triangles the muscles of an expression fold (normal reversed), and forehead
+/// triangles they crease (normal turned by more than 30°). Waters' fields compress the skin towards a muscle's
+/// attachment; too much compression, or overlapping muscles adding up, folded the
+/// forehead into a ridge below the hairline. The jaw's rotation is left out here: where
+/// its weight fades, under the jaw's angle and at the inner lips, an open jaw shears the
+/// skin, and that is printed, not asserted.
+#[test]
+fn muscle_expressions_neither_fold_nor_crease_the_skin() {
+    let (t, w) = fixture();
+    let rig = Rig::build(t, w, &t.mesh.positions).unwrap();
+    let skin_triangles: Vec<usize> = t
+        .mesh
+        .parts
+        .iter()
+        .zip(&t.part_kinds)
+        .filter(|(_, k)| **k == PartKind::Skin)
+        .flat_map(|(p, _)| p.triangles.clone())
+        .collect();
+    let normal = |ps: &[Point3<f64>], tri: usize| {
+        let [p, q, r] = t.mesh.triangles[tri].map(|v| t.mesh.vertex_position[v as usize] as usize);
+        (ps[q] - ps[p]).cross(&(ps[r] - ps[p]))
+    };
+    let on_forehead = |tri: usize| {
+        t.mesh.triangles[tri].iter().all(|&v| {
+            t.regions[t.mesh.vertex_position[v as usize] as usize]
+                == facefit_core::regions::Region::Forehead
+        })
+    };
+    let damage = |activation: &Activation| {
+        let after = moved(&t.mesh.positions, &rig.field(&t.mesh.positions, activation));
+        let (mut folded, mut creased) = (0, 0);
+        for &tri in &skin_triangles {
+            let (a, b) = (normal(&t.mesh.positions, tri), normal(&after, tri));
+            if a.norm() == 0.0 {
+                continue;
+            }
+            let cos = a.dot(&b) / (a.norm() * b.norm());
+            folded += usize::from(!(cos > 0.0));
+            creased += usize::from(!(cos > CREASE_COS) && on_forehead(tri));
+        }
+        (folded, creased)
+    };
+    let (mut muscles, mut whole) = (Vec::new(), Vec::new());
+    for &e in &Expression::ALL {
+        let activation = e.activation();
+        muscles.push((
+            e.name(),
+            damage(&Activation {
+                jaw_deg: 0.0,
+                ..activation
+            }),
+        ));
+        whole.push((e.name(), damage(&activation)));
+    }
+    eprintln!(
+        "skin triangles folded, forehead triangles turned > 30°, per expression, muscles \
+         alone: {muscles:?}; \
+         with the jaw: {whole:?}"
+    );
+    for (name, (folded, creased)) in muscles {
+        assert_eq!(folded, 0, "{name} folds {folded} skin triangles");
+        assert_eq!(creased, 0, "{name} creases {creased} forehead triangles");
+    }
+}

@@ -17,6 +17,10 @@ pub const MAX_ZONE_DEG: f64 = 80.0;
 /// insertion moves by `R(‖V2 − V1‖)` of this (see [`LinearMuscle::add_field`]).
 pub const MAX_SHORTENING: f64 = 0.4;
 
+/// Largest compression of the skin along a muscle's rays (1 − the shortest stretch
+/// ratio) that one contraction may cause; see [`LinearMuscle::add_field`].
+pub const MAX_COMPRESSION: f64 = 0.5;
+
 /// A Waters linear muscle: a bony attachment `V1` and a skin insertion `V2`; the skin in
 /// a cone of half-angle Ω round the axis V1→V2, out to the fall-finish radius `Rf`, is
 /// pulled towards `V1`.
@@ -68,8 +72,17 @@ impl LinearMuscle {
         let axis = (self.insertion - self.attachment) / length;
         let zone = self.zone_deg.clamp(1.0, MAX_ZONE_DEG).to_radians();
         let cos_zone = zone.cos();
-        let pull = k * MAX_SHORTENING * length;
         let half_pi = std::f64::consts::FRAC_PI_2;
+        // Along a ray from V1 the skin at D goes to D − K·R(D). Where R rises (towards
+        // Rs when contracting, past Rs when stretching) the skin compresses by K·R′, at
+        // most K·(π/2)/Rs or K·(π/2)/(Rf − Rs); past 1 it folds over itself, and muscles
+        // that overlap add up. The pull is capped so one muscle compresses the skin by at
+        // most MAX_COMPRESSION.
+        let rising = if k > 0.0 { rs } else { rf - rs };
+        let pull = (k * MAX_SHORTENING * length).clamp(
+            -MAX_COMPRESSION * rising / half_pi,
+            MAX_COMPRESSION * rising / half_pi,
+        );
         for ((p, &m), o) in positions.iter().zip(mobility).zip(out.iter_mut()) {
             if m <= 0.0 {
                 continue;
