@@ -78,7 +78,8 @@ enum Command {
         request: PathBuf,
         #[arg(long)]
         out: PathBuf,
-        /// Print the report as JSON on stdout instead of progress on stderr.
+        /// Print the report as JSON on stdout (without it: a progress bar on a terminal,
+        /// nothing otherwise).
         #[arg(long)]
         json: bool,
     },

@@ -3,6 +3,7 @@
 //! and `preview/*.jpg`.
 
 use std::collections::BTreeMap;
+use std::io::IsTerminal;
 use std::path::Path;
 use std::time::Instant;
 
@@ -14,6 +15,7 @@ use facefit_core::gltf::TextureImage;
 use facefit_core::landmarks::View;
 use facefit_core::photo::{self, Photo, PhotoLimits};
 use facefit_core::texture::{TextureConfig, UvMode};
+use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Point2;
 
 use crate::cli::{BadInput, read_input, write};
@@ -421,6 +423,28 @@ fn peak_memory() -> Option<u64> {
     Some(kb * 1024)
 }
 
+/// The steps the command's progress bar counts: the fit's stages, then the GLB, texture
+/// and previews written.
+const STEPS: [&str; 5] = [
+    "cameras",
+    "deformation",
+    "texture",
+    "expressions",
+    "previews",
+];
+
+fn progress_bar() -> ProgressBar {
+    let bar = ProgressBar::new(STEPS.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} [{bar:25}] {pos}/{len} {msg} ({elapsed})")
+            .expect("a valid template")
+            .progress_chars("=> "),
+    );
+    bar.set_message(STEPS[0]);
+    bar.enable_steady_tick(std::time::Duration::from_millis(120));
+    bar
+}
+
 /// `facefit fit REQUEST.json --out DIR`.
 pub fn command(request_path: &Path, out: &Path, json: bool) -> anyhow::Result<()> {
     let bytes = read_input(request_path, REQUEST_MAX_BYTES)?;
@@ -436,7 +460,8 @@ pub fn command(request_path: &Path, out: &Path, json: bool) -> anyhow::Result<()
         read_input(&path, limits.max_bytes as u64).with_context(|| format!("views[{i}].photo"))
     })?;
     let decode_s = decode.elapsed().as_secs_f64();
-    let quiet = json;
+    // A progress bar on a terminal; quiet otherwise (`--json` prints only the report).
+    let bar = (!json && std::io::stderr().is_terminal()).then(progress_bar);
     let written = run(
         &request,
         &input,
@@ -444,8 +469,15 @@ pub fn command(request_path: &Path, out: &Path, json: bool) -> anyhow::Result<()
         out,
         decode_s,
         |stage, fraction| {
-            if !quiet && fraction >= 1.0 {
-                eprintln!("facefit: {stage} done");
+            if let Some(bar) = &bar {
+                if fraction < 1.0 {
+                    bar.set_message(stage.to_string());
+                } else {
+                    bar.inc(1);
+                    if let Some(next) = STEPS.iter().position(|s| *s == stage) {
+                        bar.set_message(STEPS.get(next + 1).copied().unwrap_or(""));
+                    }
+                }
             }
             true
         },
@@ -454,13 +486,17 @@ pub fn command(request_path: &Path, out: &Path, json: bool) -> anyhow::Result<()
         RunError::Input(bad) => anyhow::Error::new(bad),
         RunError::Cancelled => anyhow::anyhow!("the fit was cancelled"),
         RunError::Internal(e) => e,
-    })?;
+    });
+    if let Some(bar) = &bar {
+        bar.finish_and_clear();
+    }
+    let written = written?;
     if json {
         println!(
             "{}",
             serde_json::to_string(&written.report).context("serialising the report")?
         );
-    } else {
+    } else if bar.is_some() {
         eprintln!(
             "facefit: wrote {} (head.glb, texture.{}, report.json) in {:.2} s",
             out.display(),

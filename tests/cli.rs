@@ -633,3 +633,47 @@ fn fit_names_the_field_at_fault_and_exits_2() {
         assert!(err.contains(needle), "expected {needle:?} in: {err}");
     }
 }
+
+/// `fit` draws a progress bar when stderr is a terminal (here a pseudo-terminal from
+/// util-linux `script`) and says nothing on success otherwise.
+#[test]
+fn fit_shows_progress_on_a_terminal_and_is_quiet_otherwise() {
+    let dir = tempfile::tempdir().unwrap();
+    let request = sample_request(dir.path(), |r| {
+        r["options"]["expressions"] = Value::from(false);
+    });
+    let out = dir.path().join("piped");
+    let run = facefit(&[
+        "fit",
+        request.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(run.stdout.is_empty() && run.stderr.is_empty(), "{run:?}");
+    assert!(out.join("head.glb").is_file());
+
+    let out = dir.path().join("terminal");
+    let command = format!(
+        "{} fit {} --out {}",
+        env!("CARGO_BIN_EXE_facefit"),
+        request.display(),
+        out.display()
+    );
+    let run = Command::new("script")
+        .args(["--quiet", "--return", "--command", &command, "/dev/null"])
+        .output()
+        .expect("util-linux script runs");
+    let screen = String::from_utf8_lossy(&run.stdout);
+    assert!(run.status.success(), "{screen}");
+    // The stages long enough to be drawn whatever the bar's refresh rate.
+    for step in ["/5 cameras", "2/5 texture", "4/5 previews"] {
+        assert!(screen.contains(step), "{step:?} not drawn in {screen:?}");
+    }
+    assert!(screen.contains("facefit: wrote"), "{screen:?}");
+    assert!(out.join("head.glb").is_file());
+}

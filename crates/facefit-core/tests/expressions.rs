@@ -547,8 +547,9 @@ fn muscle_expressions_neither_fold_nor_crease_the_skin() {
                 continue;
             }
             let cos = a.dot(&b) / (a.norm() * b.norm());
-            folded += usize::from(!(cos > 0.0));
-            creased += usize::from(!(cos > CREASE_COS) && on_forehead(tri));
+            // A NaN (a triangle collapsed to nothing) counts as folded.
+            folded += usize::from(cos.is_nan() || cos <= 0.0);
+            creased += usize::from((cos.is_nan() || cos <= CREASE_COS) && on_forehead(tri));
         }
         (folded, creased)
     };
