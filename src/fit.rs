@@ -280,11 +280,9 @@ pub fn run(
         let preview_dir = out.join("preview");
         std::fs::create_dir_all(&preview_dir)
             .with_context(|| format!("creating {}", preview_dir.display()))?;
-        for (name, image) in fit::previews(&fitted, &views) {
-            write(
-                &preview_dir.join(format!("{name}.jpg")),
-                &photo::encode_jpeg(&image, 85),
-            )?;
+        let previews = fit::previews(&fitted, &views, |image| photo::encode_jpeg(&image, 85));
+        for (name, jpeg) in previews {
+            write(&preview_dir.join(format!("{name}.jpg")), &jpeg)?;
         }
     }
     let preview_s = preview_start.elapsed().as_secs_f64();

@@ -333,28 +333,31 @@ fn with_atlas(mesh: &mut crate::mesh::Mesh, atlas: &texture::UvAtlas) {
 /// fitted mesh's visible edges (faint white) and its landmarks (green: as marked, red:
 /// where the fitted head puts them) drawn over it, named `<view>-overlay`; and the
 /// textured, lit head from the front and from 60° to its left (`render-front`,
-/// `render-side`, 800×800).
-pub fn previews(fit: &Fit, views: &[FitView<'_>]) -> Vec<(String, LinearRgb)> {
+/// `render-side`, 800×800). The images are made in parallel and each is handed to
+/// `finish` (an encoder, say) as soon as it is drawn, so that only the ones in flight
+/// are held.
+pub fn previews<T: Send>(
+    fit: &Fit,
+    views: &[FitView<'_>],
+    finish: impl Fn(LinearRgb) -> T + Sync,
+) -> Vec<(String, T)> {
     use crate::raster::{rasterize, sample_bilinear};
+    use rayon::prelude::*;
     let head = &fit.head;
     let mesh = &head.mesh;
     let positions = &fit.deformation.positions;
     let triangles: Vec<[u32; 3]> = mesh.position_triangles();
     let skin = texture::skin_triangles(head);
-    let mut out = Vec::new();
-
     let binding = head
         .scheme(&fit.scheme)
         .expect("the fit checked the scheme");
-    for recovered in &fit.reconstruction.views {
-        let Some(input) = views.iter().find(|v| v.view == recovered.view) else {
-            continue;
-        };
+
+    let overlay = |recovered: &crate::multiview::RecoveredView, input: &FitView<'_>| {
         let mut image = input.photo.clone();
         let camera = &recovered.camera;
         let view = camera.raster_view(image.width, image.height);
         let Ok(raster) = rasterize(positions, &triangles, &view, true) else {
-            continue;
+            return None;
         };
         // Edges of skin triangles whose midpoint the camera sees.
         let tolerance = 0.002;
@@ -383,8 +386,8 @@ pub fn previews(fit: &Fit, views: &[FitView<'_>]) -> Vec<(String, LinearRgb)> {
                 draw_dot(&mut image, q, [0.95, 0.1, 0.1]);
             }
         }
-        out.push((format!("{}-overlay", recovered.view.name()), image));
-    }
+        Some(image)
+    };
 
     // The textured head, lit from above the camera. The render's frame is the fit's
     // (template axes), so a camera on +Z looks at the face.
@@ -394,13 +397,13 @@ pub fn previews(fit: &Fit, views: &[FitView<'_>]) -> Vec<(String, LinearRgb)> {
     };
     let uvs = mesh.uvs.as_deref();
     let tex = &fit.texture.texture;
-    for (name, yaw) in [("render-front", 0.0f64), ("render-side", 60.0)] {
+    let render = |yaw: f64| {
         let (w, h) = (800u32, 800u32);
         let (s, c) = yaw.to_radians().sin_cos();
         let eye = centre + Vector3::new(0.7 * s, 0.05, 0.7 * c);
         let camera = Camera::look_at(eye, centre, Vector3::y(), 1500.0, [400.0, 400.0]);
         let Ok(raster) = rasterize(positions, &triangles, &camera.raster_view(w, h), true) else {
-            continue;
+            return None;
         };
         let light = (eye - centre + Vector3::new(0.0, 0.3, 0.0)).normalize();
         let pixels = raster.shade([0.05, 0.05, 0.06], |t, b| {
@@ -421,16 +424,40 @@ pub fn previews(fit: &Fit, views: &[FitView<'_>]) -> Vec<(String, LinearRgb)> {
             };
             albedo.map(|a| a * lit)
         });
-        out.push((
-            name.to_string(),
-            LinearRgb {
-                width: w,
-                height: h,
-                pixels,
-            },
-        ));
+        Some(LinearRgb {
+            width: w,
+            height: h,
+            pixels,
+        })
+    };
+
+    enum Job<'a, 'v> {
+        Overlay(&'a crate::multiview::RecoveredView, &'a FitView<'v>),
+        Render(f64),
     }
-    out
+    let mut jobs: Vec<(String, Job<'_, '_>)> = fit
+        .reconstruction
+        .views
+        .iter()
+        .filter_map(|recovered| {
+            let input = views.iter().find(|v| v.view == recovered.view)?;
+            Some((
+                format!("{}-overlay", recovered.view.name()),
+                Job::Overlay(recovered, input),
+            ))
+        })
+        .collect();
+    jobs.push(("render-front".to_string(), Job::Render(0.0)));
+    jobs.push(("render-side".to_string(), Job::Render(60.0)));
+    jobs.into_par_iter()
+        .filter_map(|(name, job)| {
+            let image = match job {
+                Job::Overlay(recovered, input) => overlay(recovered, input),
+                Job::Render(yaw) => render(yaw),
+            }?;
+            Some((name, finish(image)))
+        })
+        .collect()
 }
 
 /// Blends `colour` at `alpha` along the segment `a`–`b` (one sample per pixel step).

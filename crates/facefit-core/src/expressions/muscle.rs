@@ -203,6 +203,7 @@ impl Jaw {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::f64::consts::FRAC_PI_2;
 
     fn muscle() -> LinearMuscle {
         LinearMuscle {
@@ -227,10 +228,40 @@ mod tests {
         ];
         let mut out = vec![Vector3::zeros(); ps.len()];
         m.add_field(&ps, &[1.0; 4], 1.0, &mut out);
-        // At D = 0.05: R = cos²((0.05 − 0.04)/0.03 · 90°) = cos²(30°) = 0.75, A = 1.
-        let expected = MAX_SHORTENING * 0.05 * 0.75;
+        // At D = 0.05: R = cos²((0.05 − 0.04)/0.03 · 90°) = cos²(30°) = 0.75, A = 1. The
+        // pull K = MAX_SHORTENING · 0.05 = 0.02 would compress the skin by up to
+        // K·(π/2)/Rs = 0.79, so it is capped at MAX_COMPRESSION · Rs/(π/2).
+        let pull = (MAX_SHORTENING * 0.05).min(MAX_COMPRESSION * 0.04 / FRAC_PI_2);
+        assert!(pull < MAX_SHORTENING * 0.05);
+        let expected = pull * 0.75;
         assert!((out[0] - Vector3::new(0.0, -expected, 0.0)).norm() < 1e-12);
         assert!(out[1..].iter().all(|d| d.norm() == 0.0), "{out:?}");
+    }
+
+    #[test]
+    fn skin_along_a_muscle_compresses_by_at_most_max_compression() {
+        let m = muscle();
+        // Points along the axis, out past Rf; contracting and stretching.
+        let ps: Vec<Point3<f64>> = (1..800)
+            .map(|i| Point3::new(0.0, 1e-4 * f64::from(i), 0.0))
+            .collect();
+        for k in [1.0, -1.0] {
+            let mut out = vec![Vector3::zeros(); ps.len()];
+            m.add_field(&ps, &vec![1.0; ps.len()], k, &mut out);
+            let moved: Vec<f64> = ps.iter().zip(&out).map(|(p, d)| p.y + d.y).collect();
+            let least = moved
+                .windows(2)
+                .map(|w| (w[1] - w[0]) / 1e-4)
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                least >= 1.0 - MAX_COMPRESSION - 1e-3,
+                "k {k}: stretch {least}"
+            );
+            assert!(
+                least < 1.0 - MAX_COMPRESSION + 0.05,
+                "k {k}: the cap bites, {least}"
+            );
+        }
     }
 
     #[test]
