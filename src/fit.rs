@@ -421,24 +421,20 @@ fn peak_memory() -> Option<u64> {
     Some(kb * 1024)
 }
 
-/// The steps the command's progress bar counts: the fit's stages, then the GLB, texture
-/// and previews written.
-const STEPS: [&str; 5] = [
-    "cameras",
-    "deformation",
-    "texture",
-    "expressions",
-    "previews",
-];
+/// The steps the command's progress bar counts: the fit's stages, then the previews
+/// (named as `run` reports them).
+fn steps() -> impl Iterator<Item = &'static str> {
+    fit::Stage::ALL.iter().map(|s| s.name()).chain(["previews"])
+}
 
 fn progress_bar() -> ProgressBar {
-    let bar = ProgressBar::new(STEPS.len() as u64);
+    let bar = ProgressBar::new(steps().count() as u64);
     bar.set_style(
         ProgressStyle::with_template("{spinner} [{bar:25}] {pos}/{len} {msg} ({elapsed})")
             .expect("a valid template")
             .progress_chars("=> "),
     );
-    bar.set_message(STEPS[0]);
+    bar.set_message(steps().next().unwrap_or(""));
     bar.enable_steady_tick(std::time::Duration::from_millis(120));
     bar
 }
@@ -472,9 +468,8 @@ pub fn command(request_path: &Path, out: &Path, json: bool) -> anyhow::Result<()
                     bar.set_message(stage.to_string());
                 } else {
                     bar.inc(1);
-                    if let Some(next) = STEPS.iter().position(|s| *s == stage) {
-                        bar.set_message(STEPS.get(next + 1).copied().unwrap_or(""));
-                    }
+                    let next = steps().skip_while(|s| *s != stage).nth(1);
+                    bar.set_message(next.unwrap_or(""));
                 }
             }
             true
