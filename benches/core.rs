@@ -164,6 +164,22 @@ fn benches(c: &mut Criterion) {
             image,
         })
         .collect();
+    // Encoding a 2048² linear texture to 8-bit sRGB, as every texture and preview
+    // written goes through it (a smooth ramp over all codes).
+    let ramp = facefit_core::photo::LinearRgb {
+        width: 2048,
+        height: 2048,
+        pixels: (0..2048 * 2048)
+            .map(|i| {
+                let t = (i % 2048) as f32 / 2047.0;
+                [t, t * t, 1.0 - t]
+            })
+            .collect(),
+    };
+    c.bench_function("photo/to_srgb8_2048", |b| {
+        b.iter(|| black_box(&ramp).to_srgb8())
+    });
+
     let config = facefit_core::texture::TextureConfig::with_size(2048);
     c.bench_function("texture/fuse_5_views_1600x1200_to_2048", |b| {
         b.iter(|| {

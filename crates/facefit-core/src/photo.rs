@@ -84,12 +84,10 @@ impl LinearRgb {
     /// [0, 1] (NaN as 0), encoded with the exact sRGB curve and rounded to the nearest
     /// code, so [`LinearRgb::from_srgb8`] followed by this gives the bytes back unchanged.
     pub fn to_srgb8(&self) -> Vec<u8> {
-        let thresholds = srgb8_thresholds();
+        let encoder = Srgb8Encoder::get();
         let mut out = Vec::with_capacity(self.pixels.len() * 3);
         for p in &self.pixels {
-            for &c in p {
-                out.push(encode_srgb8(c, thresholds));
-            }
+            out.extend(p.map(|c| encoder.encode(c)));
         }
         out
     }
@@ -248,18 +246,72 @@ fn srgb16_table() -> &'static [f32] {
     })
 }
 
-/// `thresholds[k - 1]` is the linear value from which 8-bit code `k` is the nearest one:
-/// the linear image of the midpoint between codes `k − 1` and `k`.
-fn srgb8_thresholds() -> &'static [f32; 255] {
-    static TABLE: OnceLock<[f32; 255]> = OnceLock::new();
-    TABLE.get_or_init(|| {
-        std::array::from_fn(|i| srgb_to_linear_f64((i as f64 + 0.5) / 255.0) as f32)
-    })
+/// The exact 8-bit sRGB encoder of linear values: code `k` is the number of thresholds
+/// `≤ c`, where `thresholds[k − 1]` is the linear image of the midpoint between codes
+/// `k − 1` and `k`. Instead of a binary search over the thresholds (eight unpredictable
+/// branches, most of the time of encoding a texture), the value's own bit pattern
+/// finds its place: the non-negative floats below 1 fall into buckets of equal top
+/// bits (`bits >> BUCKET_SHIFT`, a relative width of 2⁻⁷ = 0.8%), and no bucket holds
+/// more than one threshold (the thresholds are at least 0.9% apart, relatively), so the
+/// code of a bucket's smallest value plus one comparison gives the same code the search
+/// would.
+struct Srgb8Encoder {
+    thresholds: [f32; 255],
+    /// Per bucket, the code of its smallest value.
+    start: Vec<u8>,
 }
 
-fn encode_srgb8(c: f32, thresholds: &[f32; 255]) -> u8 {
-    // NaN compares false everywhere: it lands on code 0, like negative values.
-    thresholds.partition_point(|&t| t <= c) as u8
+/// Buckets of floats sharing the sign, exponent and top 7 mantissa bits.
+const BUCKET_SHIFT: u32 = 16;
+
+impl Srgb8Encoder {
+    fn get() -> &'static Srgb8Encoder {
+        static ENCODER: OnceLock<Srgb8Encoder> = OnceLock::new();
+        ENCODER.get_or_init(|| {
+            let thresholds: [f32; 255] =
+                std::array::from_fn(|i| srgb_to_linear_f64((i as f64 + 0.5) / 255.0) as f32);
+            let count = |c: f32| thresholds.partition_point(|&t| t <= c);
+            let buckets = 1.0f32.to_bits() >> BUCKET_SHIFT;
+            let start = (0..buckets)
+                .map(|b| {
+                    let lo = f32::from_bits(b << BUCKET_SHIFT);
+                    let hi = f32::from_bits(((b + 1) << BUCKET_SHIFT) - 1);
+                    debug_assert!(
+                        count(hi) - count(lo) <= 1,
+                        "bucket {b} holds two thresholds"
+                    );
+                    count(lo) as u8 // at most 255 thresholds
+                })
+                .collect();
+            Srgb8Encoder { thresholds, start }
+        })
+    }
+
+    /// The nearest 8-bit code of linear `c` clamped to [0, 1] (NaN as 0).
+    fn encode(&self, c: f32) -> u8 {
+        let bits = c.to_bits();
+        match self.start.get((bits >> BUCKET_SHIFT) as usize) {
+            Some(&k) => {
+                let above = self.thresholds.get(usize::from(k)).is_some_and(|&t| c >= t);
+                k + u8::from(above)
+            }
+            // 1 and above, +∞, negative values (the sign bit set) and NaN.
+            None => {
+                if c >= 1.0 {
+                    255
+                } else {
+                    0
+                }
+            }
+        }
+    }
+
+    /// The reference: a search over the thresholds.
+    #[cfg(test)]
+    fn search(&self, c: f32) -> u8 {
+        // NaN compares false everywhere: it lands on code 0, like negative values.
+        self.thresholds.partition_point(|&t| t <= c) as u8
+    }
 }
 
 /// How big an uploaded photo may be. Checked before the pixels are decoded, so a small
@@ -1026,6 +1078,46 @@ mod tests {
         // The diagonal is the same either way; the 35 mm value does not depend on it.
         let f = meta.focal_px(3000, 4000).unwrap();
         assert!((f - crate::camera::focal_from_35mm(26.0, 4000, 3000)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_bucketed_srgb8_encoder_gives_the_searched_code() {
+        let e = Srgb8Encoder::get();
+        // No bucket holds two thresholds.
+        for (b, &k) in e.start.iter().enumerate() {
+            let hi = f32::from_bits(((b as u32 + 1) << BUCKET_SHIFT) - 1);
+            assert!(
+                usize::from(e.search(hi)) <= usize::from(k) + 1,
+                "bucket {b}"
+            );
+        }
+        // Each threshold and its neighbours, the special values, and a stride over every
+        // float in [0, 1].
+        let mut values: Vec<f32> = e
+            .thresholds
+            .iter()
+            .flat_map(|t| {
+                (-2i32..=2).map(move |d| f32::from_bits(t.to_bits().wrapping_add_signed(d)))
+            })
+            .collect();
+        values.extend([
+            0.0,
+            -0.0,
+            1.0,
+            1.0 - f32::EPSILON / 2.0,
+            1.5,
+            -1.0,
+            f32::MIN_POSITIVE,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -f32::NAN,
+            f32::MAX,
+        ]);
+        values.extend((0..1.0f32.to_bits()).step_by(4099).map(f32::from_bits));
+        for c in values {
+            assert_eq!(e.encode(c), e.search(c), "{c:e} ({:#x})", c.to_bits());
+        }
     }
 
     #[test]
