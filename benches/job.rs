@@ -20,6 +20,10 @@ use facefit_core::photo::{self, LinearRgb, Photo, PhotoLimits};
 use nalgebra::Point2;
 use serde_json::Value;
 
+/// The allocator `facefit` runs with (src/main.rs), so the job is timed as it runs there.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// One view of the request: its photo's bytes and its landmarks.
 struct Shot {
     view: View,

@@ -146,6 +146,17 @@ fn quantise(v: f32) -> u16 {
     ((v * f32::from(u16::MAX) + 0.5) as u16).max(1) // the cast saturates
 }
 
+/// A view's share `s` in [0, 1] of a valid texel's weight as `1 + s · 65534`: never 0,
+/// which marks texels where the view is not valid.
+fn quantise_share(s: f32) -> u16 {
+    1 + (s.clamp(0.0, 1.0) * 65534.0 + 0.5) as u16
+}
+
+/// The share a [`quantise_share`] code stands for.
+fn share_of(q: u16) -> f32 {
+    f32::from(q - 1) / 65534.0
+}
+
 /// `c^β`, with the common `β = 2` as a product.
 fn pow_beta(c: f32, beta: f32) -> f32 {
     if beta == 2.0 { c * c } else { c.powf(beta) }
@@ -692,6 +703,25 @@ impl<'a> Fusion<'a> {
             vec![[1.0; 3]; k_views]
         };
 
+        // The blend needs of the weights only each view's share of the texel's summed
+        // weight: it replaces the feather in each view's buffer (still 0 exactly where
+        // the view is not valid), and the certainties and sums go before the blend's
+        // buffers come.
+        let seen: Vec<bool> = weight_sum.iter().map(|&w| w >= HOLE_WEIGHT).collect();
+        let mut shares = feathers;
+        for (k, share) in shares.iter_mut().enumerate() {
+            share.par_iter_mut().enumerate().for_each(|(j, f)| {
+                if *f != 0 {
+                    let ws = weight_sum[j];
+                    let c = certainty[j * k_views + k];
+                    let w = f32::from(c) * f32::from(*f) / (65535.0 * 65535.0);
+                    *f = quantise_share(if ws >= HOLE_WEIGHT { w / ws } else { 0.0 });
+                }
+            });
+        }
+        drop(certainty);
+        drop(weight_sum);
+
         // Multiband blend, one view at a time (each view's texels in parallel).
         let mut blend = Blend::new(self.grid, self.map.len(), self.config.bands());
         for (k, geo) in self.views.iter().enumerate() {
@@ -699,16 +729,15 @@ impl<'a> Fusion<'a> {
                 continue;
             }
             let gain = gains[k];
-            let feather = &feathers[k];
-            let weight_sum = &weight_sum;
+            let share = &shares[k];
             split_rows(&self.map, &mut blend.view, CHUNK_ROWS, 1)
                 .into_par_iter()
                 .for_each(|(y0, cur)| {
                     let base = self.map.row_start[y0] as usize;
                     for y in y0..(y0 + CHUNK_ROWS).min(n) {
                         for j in self.map.row(y) {
-                            let f = feather[j];
-                            if f == 0 {
+                            let q = share[j];
+                            if q == 0 {
                                 continue;
                             }
                             let (p, nrm) = self.texel(y, j);
@@ -717,13 +746,7 @@ impl<'a> Fusion<'a> {
                             let (colour, weight) = match geo.look(p, nrm) {
                                 Some(look) => {
                                     let s = geo.sample(look.pixel);
-                                    let ws = weight_sum[j];
-                                    let w = if ws >= HOLE_WEIGHT {
-                                        weight_of(j, k) / ws
-                                    } else {
-                                        0.0
-                                    };
-                                    (std::array::from_fn(|c| s[c] * gain[c]), w)
+                                    (std::array::from_fn(|c| s[c] * gain[c]), share_of(q))
                                 }
                                 None => ([0.0; 3], 0.0),
                             };
@@ -731,11 +754,9 @@ impl<'a> Fusion<'a> {
                         }
                     }
                 });
-            blend.add(&self.map, feather);
+            blend.add(&self.map, share);
         }
-        drop(feathers);
-        let seen: Vec<bool> = weight_sum.iter().map(|&w| w >= HOLE_WEIGHT).collect();
-        drop(weight_sum);
+        drop(shares);
         let mut texture = blend.collapse(&self.map, &seen);
 
         // Holes, background and gutter.

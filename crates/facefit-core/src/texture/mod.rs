@@ -44,17 +44,20 @@
 //!    and mip-mapped lookups at island edges stay on the island's colours.
 //!
 //! Memory (N² texels, a share s of them in the islands, K views), at the peak — adding
-//! a view to the blend: per island texel the texel map 6 B, the certainties and
-//! feathers 4K B, `Σ w` 4 B, the finest level's running sums 16 B and the view's
+//! a view to the blend: per island texel the texel map 6 B, each view's share of the
+//! texel's weight 2K B (16-bit codes in steps of 1/65534; the certainties and summed
+//! weights are gone by then: the blend needs only the shares, which take the feathers'
+//! place), the seen flag 1 B, the finest level's running sums 16 B and the view's
 //! colour and weight 16 B; per texel the provenance 2 B; the coarser levels' running
 //! sums 16 × 1/3 ≈ 5.3 B and the view's coarser levels (premultiplied colour, mask,
-//! weight, normalised colour: 32 × 1/3 B) with the reduce's scratch (about 2.5 B):
-//! ≈ (42 + 4K)·s + 20 B per texel. With 5 views and s ≈ 0.8 (the default template)
-//! that is about 75 MB at 1024², 290 MB at 2048² and 1.2 GB at 4096²; the texture
-//! itself (12 B per texel) comes on top at the end, when the per-view buffers are
-//! gone. Before that, while valid texels are found, the views' depth-only z-buffers and
-//! visibility limits (8 B per pixel of the head's extent in the photo) are held, all
-//! views at once. Never more than one view's pyramid exists at a time.
+//! weight, normalised colour: 32 × 1/3 B) with the reduce's scratch (about 2.5 B): ≈ (39 + 2K)·s + 20 B per texel. With 5
+//! views and s ≈ 0.8 (the default template) that is about 60 MB at 1024², 250 MB at
+//! 2048² and 1 GB at 4096²; the texture itself (12 B per texel) comes on top at the
+//! end, when the per-view buffers are gone. Before the blend, while valid texels are
+//! found and weighed, the certainties (2K B per island texel) and feathers (2K B) are
+//! held, and first the views' depth-only z-buffers and visibility limits (8 B per pixel
+//! of the head's extent in the photo), all views at once. Never more than one view's
+//! pyramid exists at a time.
 //!
 //! Work runs on the rayon thread pool: the views' z-buffers in parallel (each in
 //! parallel bands of rows), and within every step rows (or fixed chunks of rows) of
