@@ -146,6 +146,11 @@ fn quantise(v: f32) -> u16 {
     ((v * f32::from(u16::MAX) + 0.5) as u16).max(1) // the cast saturates
 }
 
+/// The weight `c^β · F` of a texel in a view from its quantised certainty and feather.
+fn weight(certainty: u16, feather: u16) -> f32 {
+    f32::from(certainty) * f32::from(feather) / (65535.0 * 65535.0)
+}
+
 /// A view's share `s` in [0, 1] of a valid texel's weight as `1 + s · 65534`: never 0,
 /// which marks texels where the view is not valid.
 fn quantise_share(s: f32) -> u16 {
@@ -596,10 +601,7 @@ impl<'a> Fusion<'a> {
         // Per view: valid texels and feathers.
         let (certainty, stats) = self.visibility()?;
         let feathers = self.feathers(&certainty);
-        let weight_of = |j: usize, k: usize| {
-            let (c, f) = (certainty[j * k_views + k], feathers[k][j]);
-            f32::from(c) * f32::from(f) / (65535.0 * 65535.0)
-        };
+        let weight_of = |j: usize, k: usize| weight(certainty[j * k_views + k], feathers[k][j]);
         let summary: Vec<(usize, f64)> = stats
             .iter()
             .map(|s| {
@@ -713,8 +715,7 @@ impl<'a> Fusion<'a> {
             share.par_iter_mut().enumerate().for_each(|(j, f)| {
                 if *f != 0 {
                     let ws = weight_sum[j];
-                    let c = certainty[j * k_views + k];
-                    let w = f32::from(c) * f32::from(*f) / (65535.0 * 65535.0);
+                    let w = weight(certainty[j * k_views + k], *f);
                     *f = quantise_share(if ws >= HOLE_WEIGHT { w / ws } else { 0.0 });
                 }
             });
@@ -1136,6 +1137,21 @@ mod tests {
             triangle: vec![0; size * size],
             raster: Vec::new(),
             uv_area_texels: (size * size) as f64,
+        }
+    }
+
+    #[test]
+    fn share_codes_are_never_zero_and_round_trip() {
+        assert_eq!(quantise_share(0.0), 1);
+        assert_eq!(quantise_share(1.0), u16::MAX);
+        assert_eq!(quantise_share(f32::NAN), 1);
+        assert_eq!(quantise_share(2.0), u16::MAX);
+        for i in 0..=1000 {
+            let s = i as f32 / 1000.0;
+            assert!(
+                (share_of(quantise_share(s)) - s).abs() <= 0.5 / 65534.0 + 1e-7,
+                "{s}"
+            );
         }
     }
 
