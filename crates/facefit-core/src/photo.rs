@@ -270,7 +270,7 @@ impl Srgb8Encoder {
         ENCODER.get_or_init(|| {
             let thresholds: [f32; 255] =
                 std::array::from_fn(|i| srgb_to_linear_f64((i as f64 + 0.5) / 255.0) as f32);
-            let count = |c: f32| thresholds.partition_point(|&t| t <= c);
+            let count = |c: f32| searched_code(&thresholds, c);
             let buckets = 1.0f32.to_bits() >> BUCKET_SHIFT;
             let start = (0..buckets)
                 .map(|b| {
@@ -309,9 +309,14 @@ impl Srgb8Encoder {
     /// The reference: a search over the thresholds.
     #[cfg(test)]
     fn search(&self, c: f32) -> u8 {
-        // NaN compares false everywhere: it lands on code 0, like negative values.
-        self.thresholds.partition_point(|&t| t <= c) as u8
+        searched_code(&self.thresholds, c) as u8
     }
+}
+
+/// How many of the thresholds are `≤ c`: the code of `c` (NaN compares false everywhere,
+/// so it lands on code 0, like negative values).
+fn searched_code(thresholds: &[f32; 255], c: f32) -> usize {
+    thresholds.partition_point(|&t| t <= c)
 }
 
 /// How big an uploaded photo may be. Checked before the pixels are decoded, so a small

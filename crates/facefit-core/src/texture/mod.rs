@@ -50,14 +50,14 @@
 //! place), the seen flag 1 B, the finest level's running sums 16 B and the view's
 //! colour and weight 16 B; per texel the provenance 2 B; the coarser levels' running
 //! sums 16 × 1/3 ≈ 5.3 B and the view's coarser levels (premultiplied colour, mask,
-//! weight, normalised colour: 32 × 1/3 B) with the reduce's scratch (about 2.5 B): ≈ (39 + 2K)·s + 20 B per texel. With 5
-//! views and s ≈ 0.8 (the default template) that is about 60 MB at 1024², 250 MB at
-//! 2048² and 1 GB at 4096²; the texture itself (12 B per texel) comes on top at the
-//! end, when the per-view buffers are gone. Before the blend, while valid texels are
-//! found and weighed, the certainties (2K B per island texel) and feathers (2K B) are
-//! held, and first the views' depth-only z-buffers and visibility limits (8 B per pixel
-//! of the head's extent in the photo), all views at once. Never more than one view's
-//! pyramid exists at a time.
+//! weight, normalised colour: 32 × 1/3 B) with the reduce's scratch (about 2.5 B):
+//! ≈ (39 + 2K)·s + 20 B per texel. With 5 views and s ≈ 0.8 (the default template)
+//! that is about 60 MB at 1024², 250 MB at 2048² and 1 GB at 4096²; the texture
+//! itself (12 B per texel) comes on top at the end, when the per-view buffers are
+//! gone. Before the blend, while valid texels are found and weighed, the certainties
+//! (2K B per island texel) and feathers (2K B) are held, and first the views'
+//! depth-only z-buffers and visibility limits (8 B per pixel of the head's extent in
+//! the photo), all views at once. Never more than one view's pyramid exists at a time.
 //!
 //! Work runs on the rayon thread pool: the views' z-buffers in parallel (each in
 //! parallel bands of rows), and within every step rows (or fixed chunks of rows) of
