@@ -197,16 +197,16 @@ fn benches(c: &mut Criterion) {
 
 /// Five 1600×1200 photos of the template (yaw 0, ±45°, ±90°): the skin shows a
 /// procedural 512² texture over its UVs, every other part a flat colour, unlit, on a
-/// dark background; the texture fusion's input at full size.
+/// dark background, saved as 8-bit sRGB; the texture fusion's input at full size.
 fn texture_photos(
     t: &template::Template,
 ) -> Vec<(
     &'static str,
     facefit_core::camera::Camera,
-    facefit_core::photo::LinearRgb,
+    facefit_core::photo::SrgbImage,
 )> {
     use facefit_core::camera::Camera;
-    use facefit_core::photo::LinearRgb;
+    use facefit_core::photo::{BitDepth, LinearRgb, SrgbImage};
     use facefit_core::raster::{View, rasterize, sample_bilinear};
     let (width, height) = (1600u32, 1200u32);
     let size = 512u32;
@@ -273,7 +273,11 @@ fn texture_photos(
             height,
             pixels,
         };
-        (name, camera, image)
+        (
+            name,
+            camera,
+            SrgbImage::from_linear(&image, BitDepth::Eight),
+        )
     })
     .collect()
 }

@@ -81,7 +81,7 @@ fn job(scheme: &str, shots: &[Shot], format: &str, out: &Path) -> fit::Fit {
             view: s.view,
             photo: &p.image,
             landmarks: &s.landmarks,
-            focal_px: p.metadata.focal_px(p.image.width, p.image.height),
+            focal_px: p.metadata.focal_px(p.image.width(), p.image.height()),
             yaw_hint_deg: None,
         })
         .collect();

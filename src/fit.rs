@@ -181,7 +181,7 @@ pub fn input(
         let focal = v.focal_px.or_else(|| {
             decoded
                 .metadata
-                .focal_px(decoded.image.width, decoded.image.height)
+                .focal_px(decoded.image.width(), decoded.image.height())
         });
         views.push(InputView {
             view,

@@ -158,7 +158,7 @@ mod tests {
             let photo = v["photo"].as_str().unwrap();
             let bytes = fs::read(dir.path().join(photo)).unwrap();
             let decoded = photo::decode(&bytes, &photo::PhotoLimits::default()).unwrap();
-            assert_eq!((decoded.image.width, decoded.image.height), (400, 300));
+            assert_eq!((decoded.image.width(), decoded.image.height()), (400, 300));
             assert_eq!(decoded.metadata, Default::default());
             let landmarks = v["landmarks"].as_object().unwrap();
             assert!(!landmarks.is_empty());
@@ -178,6 +178,6 @@ mod tests {
         assert_eq!(truth["texture_png"], TRUTH_TEXTURE);
         let png = fs::read(dir.path().join(TRUTH_TEXTURE)).unwrap();
         let texture = photo::decode(&png, &photo::PhotoLimits::default()).unwrap();
-        assert_eq!((texture.image.width, texture.image.height), (64, 64));
+        assert_eq!((texture.image.width(), texture.image.height()), (64, 64));
     }
 }

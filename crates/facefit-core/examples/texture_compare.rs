@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use facefit_core::camera::Camera;
-use facefit_core::photo::LinearRgb;
+use facefit_core::photo::{BitDepth, LinearRgb, SrgbImage};
 use facefit_core::raster::{View, rasterize, sample_bilinear};
 use facefit_core::texture::{TextureConfig, ViewImage, fuse, skin_triangles};
 
@@ -32,17 +32,6 @@ fn best_of<T>(reps: u32, mut f: impl FnMut() -> T) -> (f64, T) {
         best = best.min(start.elapsed().as_secs_f64());
     }
     (best, out)
-}
-
-/// Linear light to 8-bit sRGB.
-fn srgb8(c: f32) -> u8 {
-    let c = c.clamp(0.0, 1.0);
-    let s = if c <= 0.003_130_8 {
-        12.92 * c
-    } else {
-        1.055 * c.powf(1.0 / 2.4) - 0.055
-    };
-    (s * 255.0).round() as u8
 }
 
 fn main() {
@@ -98,11 +87,15 @@ fn main() {
         let uv = [0, 1].map(|c| (0..3).map(|k| b[k] * uvs[corners[k] as usize][c]).sum());
         sample_bilinear(&known, SIZE, SIZE, uv)
     });
-    let photo = LinearRgb {
-        width: WIDTH,
-        height: HEIGHT,
-        pixels,
-    };
+    // Saved as a camera would: 8-bit sRGB, the same bytes both sides fuse.
+    let photo = SrgbImage::from_linear(
+        &LinearRgb {
+            width: WIDTH,
+            height: HEIGHT,
+            pixels,
+        },
+        BitDepth::Eight,
+    );
 
     // facefit's side: one view into 512².
     let views = [ViewImage {
@@ -136,9 +129,9 @@ fn main() {
         triangles.push(corners);
     }
     let rgba: Vec<u8> = photo
-        .pixels
-        .iter()
-        .flat_map(|p| [srgb8(p[0]), srgb8(p[1]), srgb8(p[2]), 255])
+        .to_srgb8()
+        .chunks_exact(3)
+        .flat_map(|p| [p[0], p[1], p[2], 255])
         .collect();
     std::fs::write(out_dir.join("photo.rgba"), rgba).expect("write photo");
     let texture: Vec<u8> = fused

@@ -28,7 +28,7 @@ use crate::landmarks::View;
 use crate::multiview::{
     self, Reconstruction, ShapeModel, SolveConfig, SolveError, ViewObservations,
 };
-use crate::photo::LinearRgb;
+use crate::photo::{LinearRgb, SrgbImage};
 use crate::template::{self, PackError, Template};
 use crate::texture::{self, Fused, TextureConfig, TextureError, UvMode, ViewImage};
 
@@ -36,8 +36,8 @@ use crate::texture::{self, Fused, TextureConfig, TextureError, UvMode, ViewImage
 #[derive(Debug, Clone, Copy)]
 pub struct FitView<'a> {
     pub view: View,
-    /// The photo in linear light, upright.
-    pub photo: &'a LinearRgb,
+    /// The photo, upright.
+    pub photo: &'a SrgbImage,
     /// Landmark name → pixel, only those the photo shows.
     pub landmarks: &'a [(String, Point2<f64>)],
     /// Focal length in pixels when known (EXIF or the client).
@@ -173,8 +173,8 @@ pub fn fit(
         .iter()
         .map(|v| ViewObservations {
             view: v.view,
-            width: v.photo.width,
-            height: v.photo.height,
+            width: v.photo.width(),
+            height: v.photo.height(),
             focal_px: v.focal_px,
             yaw_hint_deg: v.yaw_hint_deg,
             landmarks: v.landmarks.to_vec(),
@@ -353,7 +353,7 @@ pub fn previews<T: Send>(
         .expect("the fit checked the scheme");
 
     let overlay = |recovered: &crate::multiview::RecoveredView, input: &FitView<'_>| {
-        let mut image = input.photo.clone();
+        let mut image = input.photo.to_linear();
         let camera = &recovered.camera;
         let view = camera.raster_view(image.width, image.height);
         let Ok(raster) = rasterize(positions, &triangles, &view, true) else {

@@ -93,6 +93,183 @@ impl LinearRgb {
     }
 }
 
+/// How many bits per channel an [`SrgbImage`] keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BitDepth {
+    Eight,
+    Sixteen,
+}
+
+/// An RGB image kept as its sRGB code values, 8 or 16 bits per channel (rows top to
+/// bottom), and read in linear light through a table of the exact curve: what a decoded
+/// photo is. It holds the same values as the [`LinearRgb`] the codes decode to, in a
+/// quarter (8-bit) or half (16-bit) of the memory: five 1600×1200 photos take 29 MB
+/// instead of 115 MB while a fit runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SrgbImage {
+    width: u32,
+    height: u32,
+    codes: Codes,
+}
+
+/// Interleaved RGB codes, `3 × width × height` of them.
+#[derive(Debug, Clone, PartialEq)]
+enum Codes {
+    Eight(Vec<u8>),
+    Sixteen(Vec<u16>),
+}
+
+impl SrgbImage {
+    /// An image of 8-bit codes (RGB triples, rows top to bottom).
+    ///
+    /// # Panics
+    /// If `codes.len()` is not `width × height × 3`.
+    pub fn from_srgb8(width: u32, height: u32, codes: Vec<u8>) -> SrgbImage {
+        check_code_count(width, height, codes.len());
+        SrgbImage {
+            width,
+            height,
+            codes: Codes::Eight(codes),
+        }
+    }
+
+    /// An image of 16-bit codes (RGB triples, rows top to bottom).
+    ///
+    /// # Panics
+    /// If `codes.len()` is not `width × height × 3`.
+    pub fn from_srgb16(width: u32, height: u32, codes: Vec<u16>) -> SrgbImage {
+        check_code_count(width, height, codes.len());
+        SrgbImage {
+            width,
+            height,
+            codes: Codes::Sixteen(codes),
+        }
+    }
+
+    /// Linear light encoded at `depth`, each channel clamped to [0, 1] (NaN as 0) and
+    /// rounded to the nearest code: how a rendered image becomes a photo.
+    pub fn from_linear(image: &LinearRgb, depth: BitDepth) -> SrgbImage {
+        check_pixel_count(image);
+        let (w, h) = (image.width, image.height);
+        match depth {
+            BitDepth::Eight => SrgbImage::from_srgb8(w, h, image.to_srgb8()),
+            BitDepth::Sixteen => {
+                let code = |c: f32| {
+                    let c = if c.is_nan() { 0.0 } else { c.clamp(0.0, 1.0) };
+                    (linear_to_srgb(c) * 65535.0).round() as u16
+                };
+                let codes = image.pixels.iter().flat_map(|p| p.map(code)).collect();
+                SrgbImage::from_srgb16(w, h, codes)
+            }
+        }
+    }
+
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    pub fn depth(&self) -> BitDepth {
+        match self.codes {
+            Codes::Eight(_) => BitDepth::Eight,
+            Codes::Sixteen(_) => BitDepth::Sixteen,
+        }
+    }
+
+    /// Linear light at pixel `(x, y)`.
+    ///
+    /// # Panics
+    /// If the pixel is outside the image.
+    pub fn get(&self, x: u32, y: u32) -> [f32; 3] {
+        assert!(
+            x < self.width && y < self.height,
+            "pixel ({x}, {y}) is outside"
+        );
+        let i = y as usize * self.width as usize + x as usize;
+        match &self.codes {
+            Codes::Eight(codes) => decode_pixel(codes, srgb8_table(), i),
+            Codes::Sixteen(codes) => decode_pixel(codes, srgb16_table(), i),
+        }
+    }
+
+    /// Linear light at pixel coordinates `x` (bilinear; pixel centres at +0.5, clamped
+    /// to the edge). The codes are decoded before they are interpolated: the result is
+    /// that of interpolating the [`LinearRgb`] of [`SrgbImage::to_linear`].
+    pub fn bilinear(&self, x: [f32; 2]) -> [f32; 3] {
+        match &self.codes {
+            Codes::Eight(codes) => self.bilinear_in(codes, srgb8_table(), x),
+            Codes::Sixteen(codes) => self.bilinear_in(codes, srgb16_table(), x),
+        }
+    }
+
+    fn bilinear_in<C: Copy + Into<usize>>(
+        &self,
+        codes: &[C],
+        table: &[f32],
+        x: [f32; 2],
+    ) -> [f32; 3] {
+        let (w, h) = (self.width as usize, self.height as usize);
+        let fx = (x[0] - 0.5).clamp(0.0, (w - 1) as f32);
+        let fy = (x[1] - 0.5).clamp(0.0, (h - 1) as f32);
+        let (x0, y0) = (fx as usize, fy as usize); // non-negative: the casts floor
+        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
+        let px = |x: usize, y: usize| decode_pixel(codes, table, y * w + x);
+        let (a, b, c, d) = (px(x0, y0), px(x1, y0), px(x0, y1), px(x1, y1));
+        std::array::from_fn(|k| {
+            let top = a[k] + (b[k] - a[k]) * tx;
+            let bottom = c[k] + (d[k] - c[k]) * tx;
+            top + (bottom - top) * ty
+        })
+    }
+
+    /// The image in linear light.
+    pub fn to_linear(&self) -> LinearRgb {
+        let pixels = match &self.codes {
+            Codes::Eight(codes) => decode_pixels(codes, srgb8_table()),
+            Codes::Sixteen(codes) => decode_pixels(codes, srgb16_table()),
+        };
+        LinearRgb {
+            width: self.width,
+            height: self.height,
+            pixels,
+        }
+    }
+
+    /// The image as 8-bit sRGB (RGB triples, rows top to bottom): 8-bit codes as they
+    /// are, 16-bit ones through linear light as [`LinearRgb::to_srgb8`] encodes them.
+    pub fn to_srgb8(&self) -> Vec<u8> {
+        match &self.codes {
+            Codes::Eight(codes) => codes.clone(),
+            Codes::Sixteen(_) => self.to_linear().to_srgb8(),
+        }
+    }
+}
+
+fn check_code_count(width: u32, height: u32, len: usize) {
+    let expected = width as usize * height as usize * 3;
+    assert_eq!(
+        len, expected,
+        "a {width}×{height} RGB image has {expected} codes, not {len}"
+    );
+}
+
+/// Pixel `i` of interleaved RGB `codes`, in linear light through `table`.
+fn decode_pixel<C: Copy + Into<usize>>(codes: &[C], table: &[f32], i: usize) -> [f32; 3] {
+    let p = &codes[3 * i..3 * i + 3];
+    [table[p[0].into()], table[p[1].into()], table[p[2].into()]]
+}
+
+fn decode_pixels<C: Copy + Into<usize>>(codes: &[C], table: &[f32]) -> Vec<[f32; 3]> {
+    codes
+        .chunks_exact(3)
+        .map(|p| [table[p[0].into()], table[p[1].into()], table[p[2].into()]])
+        .collect()
+}
+
 /// The camera facts a photo's EXIF gives (each optional).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct PhotoMetadata {
@@ -529,27 +706,28 @@ impl PhotoError {
 /// A decoded photo, ready for the fitting stages.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Photo {
-    /// The pixels in linear light, upright (EXIF orientation applied: for orientations
-    /// 5–8 width and height are those of the stored image swapped).
-    pub image: LinearRgb,
+    /// The pixels as the file's sRGB codes (8-bit, or 16-bit for a 16-bit PNG), upright
+    /// (EXIF orientation applied: for orientations 5–8 width and height are those of the
+    /// stored image swapped).
+    pub image: SrgbImage,
     /// The EXIF camera facts; `orientation` is the one that was applied.
     pub metadata: PhotoMetadata,
     pub format: PhotoFormat,
     pub warnings: Vec<PhotoWarning>,
 }
 
-/// Decodes an uploaded JPEG or PNG into linear light.
+/// Decodes an uploaded JPEG or PNG.
 ///
 /// Checked in order, before the pixel buffer is allocated: the file size, the format, then
 /// the dimensions the header claims (against `limits` and, as a second guard, the image
-/// decoder's own limits). The EXIF orientation is applied, 16-bit samples are converted
-/// without passing through 8 bits, greyscale is copied to RGB, alpha is dropped and CMYK
+/// decoder's own limits). The EXIF orientation is applied, 16-bit samples stay 16-bit,
+/// greyscale is copied to RGB, alpha is dropped and CMYK
 /// JPEGs arrive as RGB (the JPEG decoder converts them); each of these adds a warning.
 /// Damaged or truncated files give [`PhotoError::Corrupt`], never a panic.
 pub fn decode(bytes: &[u8], limits: &PhotoLimits) -> Result<Photo, PhotoError> {
     let upright = decode_upright(bytes, limits)?;
     Ok(Photo {
-        image: to_linear(&upright.image),
+        image: to_codes(upright.image),
         metadata: upright.metadata,
         format: upright.format,
         warnings: upright.warnings,
@@ -954,48 +1132,16 @@ fn names_srgb(profile: &[u8]) -> bool {
 /// Linear RGB from any decoded sample format: tables for 8 and 16 bits (16-bit samples go
 /// straight to f32, keeping their precision), grey copied to the three channels, alpha
 /// dropped.
-fn to_linear(image: &DynamicImage) -> LinearRgb {
-    let (table8, table16) = (srgb8_table(), srgb16_table());
-    let t8 = |v: u8| table8[usize::from(v)];
-    let t16 = |v: u16| table16[usize::from(v)];
-    let pixels = match image {
-        DynamicImage::ImageRgb8(b) => samples_to_linear(b.as_raw(), 3, t8),
-        DynamicImage::ImageRgba8(b) => samples_to_linear(b.as_raw(), 4, t8),
-        DynamicImage::ImageLuma8(b) => samples_to_linear(b.as_raw(), 1, t8),
-        DynamicImage::ImageLumaA8(b) => samples_to_linear(b.as_raw(), 2, t8),
-        DynamicImage::ImageRgb16(b) => samples_to_linear(b.as_raw(), 3, t16),
-        DynamicImage::ImageRgba16(b) => samples_to_linear(b.as_raw(), 4, t16),
-        DynamicImage::ImageLuma16(b) => samples_to_linear(b.as_raw(), 1, t16),
-        DynamicImage::ImageLumaA16(b) => samples_to_linear(b.as_raw(), 2, t16),
-        // Float images do not come out of the JPEG or PNG decoders; convert generically.
-        other => samples_to_linear(other.to_rgb32f().as_raw(), 3, srgb_to_linear),
-    };
-    LinearRgb {
-        width: image.width(),
-        height: image.height(),
-        pixels,
-    }
-}
-
-/// Interleaved samples with `channels` per pixel (1 grey, 2 grey + alpha, 3 RGB, 4 RGBA)
-/// to linear RGB pixels through `linear`.
-fn samples_to_linear<T: Copy>(
-    samples: &[T],
-    channels: usize,
-    linear: impl Fn(T) -> f32,
-) -> Vec<[f32; 3]> {
-    let pixels = samples.chunks_exact(channels);
-    if channels >= 3 {
-        pixels
-            .map(|p| [linear(p[0]), linear(p[1]), linear(p[2])])
-            .collect()
-    } else {
-        pixels
-            .map(|p| {
-                let l = linear(p[0]);
-                [l, l, l]
-            })
-            .collect()
+/// The decoded pixels as RGB codes: 8-bit samples stay 8-bit and deeper ones (16-bit
+/// PNGs) 16-bit; greyscale is copied to the three channels and alpha is dropped.
+fn to_codes(image: DynamicImage) -> SrgbImage {
+    let (w, h) = (image.width(), image.height());
+    let channel_bits = image.color().bits_per_pixel() / u16::from(image.color().channel_count());
+    match image {
+        DynamicImage::ImageRgb8(b) => SrgbImage::from_srgb8(w, h, b.into_raw()),
+        DynamicImage::ImageRgb16(b) => SrgbImage::from_srgb16(w, h, b.into_raw()),
+        other if channel_bits > 8 => SrgbImage::from_srgb16(w, h, other.to_rgb16().into_raw()),
+        other => SrgbImage::from_srgb8(w, h, other.to_rgb8().into_raw()),
     }
 }
 

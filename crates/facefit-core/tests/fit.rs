@@ -7,6 +7,7 @@
 use facefit_core::camera::Camera;
 use facefit_core::fit::{self, FitOptions, FitView, Stage};
 use facefit_core::multiview::Similarity;
+use facefit_core::photo::{BitDepth, SrgbImage};
 use facefit_core::raster::{Raster, rasterize, sample_bilinear};
 use facefit_core::regions::Region;
 use facefit_core::synth::{self, SubjectSpec};
@@ -79,12 +80,19 @@ fn fitting_generated_subjects_recovers_shape_and_texture() {
             ..SubjectSpec::default()
         };
         let subject = synth::generate(&spec).unwrap();
+        // As a camera would save them: 8-bit sRGB.
+        let photos: Vec<SrgbImage> = subject
+            .views
+            .iter()
+            .map(|v| SrgbImage::from_linear(&v.photo, BitDepth::Eight))
+            .collect();
         let views: Vec<FitView> = subject
             .views
             .iter()
-            .map(|v| FitView {
+            .zip(&photos)
+            .map(|(v, photo)| FitView {
                 view: v.view,
-                photo: &v.photo,
+                photo,
                 landmarks: &v.landmarks,
                 focal_px: Some(v.camera.focal_px),
                 yaw_hint_deg: None,

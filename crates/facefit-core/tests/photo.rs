@@ -7,8 +7,8 @@ use std::time::Instant;
 
 use exif::{Field, In, Rational, Tag, Value};
 use facefit_core::photo::{
-    LinearRgb, Photo, PhotoError, PhotoFormat, PhotoLimits, PhotoWarning, decode, encode_png,
-    linear_to_srgb, srgb_to_linear, strip_metadata,
+    BitDepth, LinearRgb, Photo, PhotoError, PhotoFormat, PhotoLimits, PhotoWarning, SrgbImage,
+    decode, encode_png, linear_to_srgb, srgb_to_linear, strip_metadata,
 };
 use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::PngEncoder;
@@ -352,7 +352,7 @@ fn mean_diff(a: &[u8], b: &[u8]) -> f64 {
     total as f64 / a.len() as f64
 }
 
-fn srgb8_at(image: &LinearRgb, x: u32, y: u32) -> [u8; 3] {
+fn srgb8_at(image: &SrgbImage, x: u32, y: u32) -> [u8; 3] {
     let one = LinearRgb {
         width: 1,
         height: 1,
@@ -420,6 +420,62 @@ fn from_srgb8_refuses_a_buffer_of_the_wrong_size() {
     LinearRgb::from_srgb8(2, 2, &[0; 11]);
 }
 
+#[test]
+#[should_panic(expected = "RGB image has 12 codes, not 11")]
+fn an_srgb_image_refuses_a_buffer_of_the_wrong_size() {
+    SrgbImage::from_srgb16(2, 2, vec![0; 11]);
+}
+
+#[test]
+fn an_srgb_image_reads_its_codes_through_the_exact_curve() {
+    // 8-bit: every code, the same linear light as LinearRgb::from_srgb8, codes unchanged.
+    let codes: Vec<u8> = (0..=255u8).flat_map(|v| [v, 255 - v, v / 2]).collect();
+    let eight = SrgbImage::from_srgb8(128, 2, codes.clone());
+    let linear = LinearRgb::from_srgb8(128, 2, &codes);
+    assert_eq!(eight.to_linear(), linear);
+    assert_eq!(eight.get(5, 1), linear.get(5, 1));
+    assert_eq!(eight.to_srgb8(), codes);
+    assert_eq!(SrgbImage::from_linear(&linear, BitDepth::Eight), eight);
+
+    // 16-bit: every code decodes to the exact curve and encodes back to itself.
+    let codes: Vec<u16> = (0..=u16::MAX)
+        .flat_map(|v| [v, u16::MAX - v, v / 3])
+        .collect();
+    let sixteen = SrgbImage::from_srgb16(256, 256, codes);
+    assert_eq!(sixteen.depth(), BitDepth::Sixteen);
+    let linear = sixteen.to_linear();
+    for (i, p) in linear.pixels.iter().enumerate() {
+        let v = i as u16;
+        let exact = srgb_to_linear(f32::from(v) / 65535.0);
+        assert!((p[0] - exact).abs() <= 1e-6 * exact, "code {v}");
+    }
+    assert_eq!(SrgbImage::from_linear(&linear, BitDepth::Sixteen), sixteen);
+    // To 8 bits through linear light, as LinearRgb encodes it.
+    assert_eq!(sixteen.to_srgb8(), linear.to_srgb8());
+}
+
+#[test]
+fn srgb_image_bilinear_interpolates_linear_light_between_pixel_centres() {
+    let codes = vec![0, 60, 255, 255, 30, 0, 128, 128, 128, 10, 200, 90];
+    let image = SrgbImage::from_srgb8(2, 2, codes);
+    let px = |x, y| image.get(x, y);
+    // At the centres: the pixels themselves.
+    for (x, y) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+        assert_eq!(image.bilinear([x as f32 + 0.5, y as f32 + 0.5]), px(x, y));
+    }
+    // Between centres: the mean of the linear values (not of the codes).
+    let mid = image.bilinear([1.0, 1.0]);
+    for k in 0..3 {
+        let mean = (px(0, 0)[k] + px(1, 0)[k] + px(0, 1)[k] + px(1, 1)[k]) / 4.0;
+        assert!((mid[k] - mean).abs() < 1e-6, "{mid:?}");
+    }
+    let left = image.bilinear([0.5, 0.75]);
+    assert!((left[0] - (0.75 * px(0, 0)[0] + 0.25 * px(0, 1)[0])).abs() < 1e-6);
+    // Beyond the edge: clamped to the edge pixels.
+    assert_eq!(image.bilinear([-3.0, -3.0]), px(0, 0));
+    assert_eq!(image.bilinear([9.0, 0.2]), px(1, 0));
+}
+
 // ---------------------------------------------------------------------------------------
 // Formats and sample types
 // ---------------------------------------------------------------------------------------
@@ -429,7 +485,7 @@ fn an_8_bit_png_round_trips_exactly() {
     let original = varied_rgb(37, 23);
     let photo = decoded(&png_of(&original.clone().into()));
     assert_eq!(photo.format, PhotoFormat::Png);
-    assert_eq!((photo.image.width, photo.image.height), (37, 23));
+    assert_eq!((photo.image.width(), photo.image.height()), (37, 23));
     assert_eq!(photo.warnings, vec![]);
     assert_eq!(photo.metadata.orientation, None);
     assert_eq!(photo.image.to_srgb8(), original.as_raw().clone());
@@ -447,7 +503,7 @@ fn an_rgb_jpeg_decodes_within_tolerance() {
     let photo = decoded(&jpeg_of(&original.clone().into(), 95));
     assert_eq!(photo.format, PhotoFormat::Jpeg);
     assert_eq!(photo.warnings, vec![]);
-    assert_eq!((photo.image.width, photo.image.height), (160, 120));
+    assert_eq!((photo.image.width(), photo.image.height()), (160, 120));
     let back = photo.image.to_srgb8();
     let (mean, max) = (
         mean_diff(&back, original.as_raw()),
@@ -478,7 +534,9 @@ fn a_16_bit_png_keeps_its_precision() {
     let eight_bit = decoded(&png_of(
         &DynamicImage::ImageRgb16(ramp.clone()).to_rgb8().into(),
     ));
-    let distinct = |image: &LinearRgb| {
+    assert_eq!(photo.image.depth(), BitDepth::Sixteen);
+    assert_eq!(eight_bit.image.depth(), BitDepth::Eight);
+    let distinct = |image: &SrgbImage| {
         let mut values: Vec<u32> = (0..4096).map(|x| image.get(x, 0)[0].to_bits()).collect();
         values.dedup();
         values.len()
@@ -570,7 +628,7 @@ fn a_cmyk_jpeg_arrives_as_rgb_with_a_warning() {
     let photo = decoded(&jpeg);
     assert_eq!(photo.format, PhotoFormat::Jpeg);
     assert_eq!(photo.warnings, vec![PhotoWarning::Cmyk]);
-    assert_eq!((photo.image.width, photo.image.height), (32, 16));
+    assert_eq!((photo.image.width(), photo.image.height()), (32, 16));
     // The decoder multiplies each stored ink by the stored black: R = C·K / 255 and so on.
     let expected = [
         [255, 255, 255],
@@ -622,7 +680,7 @@ fn every_exif_orientation_puts_the_marked_corners_where_they_belong_in_a_jpeg() 
     for orientation in 1..=8u16 {
         let photo = decoded(&with_exif(&jpeg, &[orientation_field(orientation)]));
         assert_eq!(photo.metadata.orientation, Some(orientation));
-        let (dw, dh) = (photo.image.width, photo.image.height);
+        let (dw, dh) = (photo.image.width(), photo.image.height());
         if orientation >= 5 {
             assert_eq!(
                 (dw, dh),
@@ -661,7 +719,7 @@ fn every_exif_orientation_maps_each_pixel_exactly_in_a_png() {
         );
         let photo = decoded(&png);
         assert_eq!(photo.metadata.orientation, Some(orientation));
-        let (dw, dh) = (photo.image.width, photo.image.height);
+        let (dw, dh) = (photo.image.width(), photo.image.height());
         assert_eq!((dw, dh), if orientation >= 5 { (h, w) } else { (w, h) });
         for y in 0..dh {
             for x in 0..dw {
@@ -685,10 +743,10 @@ fn the_focal_length_in_pixels_follows_the_applied_orientation() {
         field(Tag::FocalLengthIn35mmFilm, Value::Short(vec![26])),
     ];
     let photo = decoded(&with_exif(&jpeg, &fields));
-    assert_eq!((photo.image.width, photo.image.height), (48, 64));
+    assert_eq!((photo.image.width(), photo.image.height()), (48, 64));
     let upright = photo
         .metadata
-        .focal_px(photo.image.width, photo.image.height)
+        .focal_px(photo.image.width(), photo.image.height())
         .unwrap();
     let stored = facefit_core::camera::focal_from_35mm(26.0, 64, 48);
     assert!((upright - stored).abs() < 1e-9);
@@ -845,8 +903,8 @@ fn strip_metadata_leaves_no_exif_in_a_jpeg_and_keeps_its_pixels() {
     // Already upright: no orientation left to apply.
     assert_eq!(copy.warnings, vec![]);
     assert_eq!(
-        (copy.image.width, copy.image.height),
-        (original.image.width, original.image.height)
+        (copy.image.width(), copy.image.height()),
+        (original.image.width(), original.image.height())
     );
     let (a, b) = (copy.image.to_srgb8(), original.image.to_srgb8());
     let (mean, max) = (mean_diff(&a, &b), max_diff(&a, &b));
@@ -877,7 +935,7 @@ fn strip_metadata_leaves_only_image_chunks_in_a_png_and_keeps_its_pixels_exactly
     assert_eq!(copy.metadata, Default::default());
     assert_eq!(copy.warnings, vec![]);
     assert_eq!(copy.image, original.image);
-    assert_eq!((copy.image.width, copy.image.height), (7, 12));
+    assert_eq!((copy.image.width(), copy.image.height()), (7, 12));
 }
 
 #[test]
@@ -905,7 +963,7 @@ fn encode_png_writes_pixels_and_nothing_else() {
     let stored = varied_rgb(20, 10);
     let tagged = png_with_metadata(&stored.clone().into(), &identifying_fields(3), None);
     let photo = decoded(&tagged);
-    let png = encode_png(&photo.image);
+    let png = encode_png(&photo.image.to_linear());
     let chunks = png_chunks(&png);
     assert_eq!(chunks.first().map(String::as_str), Some("IHDR"));
     assert_eq!(chunks.last().map(String::as_str), Some("IEND"));
@@ -1090,8 +1148,8 @@ proptest! {
             ..PhotoLimits::default()
         };
         if let Ok(photo) = decode(&bytes, &limits) {
-            let n = photo.image.width as usize * photo.image.height as usize;
-            prop_assert_eq!(photo.image.pixels.len(), n);
+            let n = photo.image.width() as usize * photo.image.height() as usize;
+            prop_assert_eq!(photo.image.to_linear().pixels.len(), n);
             prop_assert!(n as u64 <= limits.max_pixels);
         }
         let _ = strip_metadata(&bytes, &limits);
@@ -1119,8 +1177,8 @@ fn decoding_a_12_megapixel_jpeg_is_quick() {
         jpeg.len() as f64 / 1e6,
         elapsed.as_secs_f64() * 1e3
     );
-    assert_eq!((decoded.image.width, decoded.image.height), (w, h));
-    assert_eq!(decoded.image.pixels.len(), (w * h) as usize);
+    assert_eq!((decoded.image.width(), decoded.image.height()), (w, h));
+    assert_eq!(decoded.image.depth(), BitDepth::Eight);
 }
 
 #[test]

@@ -276,11 +276,14 @@ fn jpeg_round_trips_without_metadata() {
     let bytes = facefit_core::photo::encode_jpeg(photo, 90);
     assert_eq!(&bytes[..2], &[0xff, 0xd8]);
     let decoded = photo::decode(&bytes, &PhotoLimits::default()).unwrap();
-    assert_eq!((decoded.image.width, decoded.image.height), (WIDTH, HEIGHT));
+    assert_eq!(
+        (decoded.image.width(), decoded.image.height()),
+        (WIDTH, HEIGHT)
+    );
     assert_eq!(decoded.metadata, Default::default());
     // Mean colour survives the lossy round trip.
     let mean = |img: &photo::LinearRgb| -> f64 {
         img.pixels.iter().map(|p| f64::from(p[0])).sum::<f64>() / img.pixels.len() as f64
     };
-    assert!((mean(&decoded.image) - mean(photo)).abs() < 0.01);
+    assert!((mean(&decoded.image.to_linear()) - mean(photo)).abs() < 0.01);
 }

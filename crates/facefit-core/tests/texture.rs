@@ -12,7 +12,7 @@ use std::sync::OnceLock;
 use std::time::Instant;
 
 use facefit_core::camera::Camera;
-use facefit_core::photo::LinearRgb;
+use facefit_core::photo::{BitDepth, LinearRgb, SrgbImage};
 use facefit_core::raster::{Raster, View, rasterize, sample_bilinear};
 use facefit_core::template::{self, PartKind, Template};
 use facefit_core::texture::{
@@ -185,7 +185,13 @@ fn render(camera: &Camera, width: u32, height: u32, skin_texture: &Skin) -> (Lin
 struct Photo {
     name: &'static str,
     camera: Camera,
-    image: LinearRgb,
+    image: SrgbImage,
+}
+
+/// A render saved as a 16-bit photo (clipped to [0, 1]; finer than the 8-bit codes of
+/// most cameras, so the figures measure the fusion rather than quantisation).
+fn as_photo(render: &LinearRgb) -> SrgbImage {
+    SrgbImage::from_linear(render, BitDepth::Sixteen)
 }
 
 fn photos() -> &'static [Photo] {
@@ -200,7 +206,7 @@ fn photos() -> &'static [Photo] {
                 Photo {
                     name,
                     camera,
-                    image,
+                    image: as_photo(&image),
                 }
             })
             .collect();
@@ -433,7 +439,10 @@ fn five_views_fuse_back_into_the_known_texture() {
     save_png("fused.png", &fused.texture);
     save_png("provenance.png", &provenance_image(fused));
     for (i, photo) in photos().iter().enumerate() {
-        save_png(&format!("photo_{i}_{}.png", photo.name), &photo.image);
+        save_png(
+            &format!("photo_{i}_{}.png", photo.name),
+            &photo.image.to_linear(),
+        );
     }
 
     assert!(fused.warnings.is_empty(), "{:?}", fused.warnings);
@@ -457,18 +466,16 @@ fn gain_compensation_removes_exposure_differences() {
     let exposed: Vec<Photo> = photos()
         .iter()
         .zip(exposure)
-        .map(|(p, e)| Photo {
-            name: p.name,
-            camera: p.camera,
-            image: LinearRgb {
-                pixels: p
-                    .image
-                    .pixels
-                    .iter()
-                    .map(|c| std::array::from_fn(|k| c[k] * e[k]))
-                    .collect(),
-                ..p.image.clone()
-            },
+        .map(|(p, e)| {
+            let mut image = p.image.to_linear();
+            for c in &mut image.pixels {
+                *c = std::array::from_fn(|k| c[k] * e[k]);
+            }
+            Photo {
+                name: p.name,
+                camera: p.camera,
+                image: as_photo(&image),
+            }
         })
         .collect();
     let views = view_images(&exposed);
@@ -700,24 +707,14 @@ fn bad_input_is_an_error_and_a_useless_view_a_warning() {
         run(&m.positions, &views, &too_many_bands),
         Err(TextureError::BadConfig(_))
     ));
-    // An image that does not match its camera, or its own size.
-    let small = LinearRgb::filled(400, 300, [0.5; 3]);
+    // An image that does not match its camera.
+    let small = as_photo(&LinearRgb::filled(400, 300, [0.5; 3]));
     let mismatched = [ViewImage {
         image: &small,
         ..views[0]
     }];
     assert!(matches!(
         run(&m.positions, &mismatched, &config),
-        Err(TextureError::BadView { view: 0, .. })
-    ));
-    let mut short = photos[0].image.clone();
-    short.pixels.pop();
-    let short_view = [ViewImage {
-        image: &short,
-        ..views[0]
-    }];
-    assert!(matches!(
-        run(&m.positions, &short_view, &config),
         Err(TextureError::BadView { view: 0, .. })
     ));
     // Nothing selected, and no mesh UVs.
@@ -762,12 +759,13 @@ fn bad_input_is_an_error_and_a_useless_view_a_warning() {
     assert_eq!(fused.provenance.views[1].valid_texels, 0);
     assert_eq!(fused.provenance.views[1].share, 0.0);
 
-    // Tiny photos (200×150) upsample the texture; a view 4× too bright is corrected
-    // beyond the plausible range (the median of two gains is their mean: 0.4 and 1.6).
-    // Both are reported.
+    // Tiny photos (200×150) upsample the texture; a view 4× brighter than the other is
+    // corrected beyond the plausible range (the median of two gains is their mean: 1.6
+    // and 0.4). Both are reported. The front is the one dimmed to a quarter, so that
+    // no pixel of the brighter view clips at white.
     let tiny: Vec<Photo> = [0.0, 45.0]
         .iter()
-        .zip([1.0f32, 4.0])
+        .zip([0.25f32, 1.0])
         .map(|(&yaw, exposure)| {
             let camera = Camera::orbit(yaw, 0.0, DISTANCE, FOCAL / 8.0, [100.0, 75.0]);
             let (mut image, _) = render(&camera, 200, 150, &Skin::Template(known()));
@@ -781,7 +779,7 @@ fn bad_input_is_an_error_and_a_useless_view_a_warning() {
                     "tiny_left_45"
                 },
                 camera,
-                image,
+                image: as_photo(&image),
             }
         })
         .collect();

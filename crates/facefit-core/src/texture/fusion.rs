@@ -10,7 +10,7 @@ use rayon::prelude::*;
 
 use crate::camera::Camera;
 use crate::mesh::Mesh;
-use crate::photo::LinearRgb;
+use crate::photo::{LinearRgb, SrgbImage};
 use crate::raster::{self, View, VisibilityMap};
 
 use super::atlas::{self, TexelMap, UvAtlas};
@@ -170,7 +170,7 @@ fn pow_beta(c: f32, beta: f32) -> f32 {
 /// One view's camera and photo, as the per-texel tests see them (in `f32`).
 struct ViewGeometry<'a> {
     camera: Camera,
-    image: &'a LinearRgb,
+    image: &'a SrgbImage,
     rotation: [[f32; 3]; 3],
     translation: [f32; 3],
     centre: [f32; 3],
@@ -216,7 +216,7 @@ impl ViewGeometry<'_> {
         let (fu, fv) = (self.focal * u, self.focal * v);
         let x = fu * dist + self.principal[0];
         let y = fv * dist + self.principal[1];
-        let (w, h) = (self.image.width as f32, self.image.height as f32);
+        let (w, h) = (self.image.width() as f32, self.image.height() as f32);
         let b = self.border;
         let inside = x >= b && x <= w - b && y >= b && y <= h - b;
         if !inside {
@@ -237,20 +237,7 @@ impl ViewGeometry<'_> {
     /// The photo's colour at pixel coordinates `x` (bilinear, pixel centres at +0.5,
     /// clamped to the edge).
     fn sample(&self, x: [f32; 2]) -> [f32; 3] {
-        let img = self.image;
-        let (w, h) = (img.width as usize, img.height as usize);
-        let fx = (x[0] - 0.5).clamp(0.0, (w - 1) as f32);
-        let fy = (x[1] - 0.5).clamp(0.0, (h - 1) as f32);
-        let (x0, y0) = (fx as usize, fy as usize); // non-negative: the casts floor
-        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-        let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
-        let px = |x: usize, y: usize| img.pixels[y * w + x];
-        let (a, b, c, d) = (px(x0, y0), px(x1, y0), px(x0, y1), px(x1, y1));
-        std::array::from_fn(|k| {
-            let top = a[k] + (b[k] - a[k]) * tx;
-            let bottom = c[k] + (d[k] - c[k]) * tx;
-            top + (bottom - top) * ty
-        })
+        self.image.bilinear(x)
     }
 
     /// The rasteriser's view of this camera (no radial distortion).
@@ -260,8 +247,8 @@ impl ViewGeometry<'_> {
             translation: self.camera.translation,
             focal_px: self.camera.focal_px,
             principal: self.camera.principal,
-            width: self.image.width,
-            height: self.image.height,
+            width: self.image.width(),
+            height: self.image.height(),
         }
     }
 }

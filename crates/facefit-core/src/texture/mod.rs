@@ -58,6 +58,9 @@
 //! (2K B per island texel) and feathers (2K B) are held, and first the views'
 //! depth-only z-buffers and visibility limits (8 B per pixel of the head's extent in
 //! the photo), all views at once. Never more than one view's pyramid exists at a time.
+//! The photos come on top as they were decoded, [`SrgbImage`]s of 3 B per pixel (6 B
+//! for 16-bit ones; 29 MB for five 1600×1200 photos), read through the sRGB table where
+//! a texel samples them.
 //!
 //! Work runs on the rayon thread pool: the views' z-buffers in parallel (each in
 //! parallel bands of rows), and within every step rows (or fixed chunks of rows) of
@@ -73,11 +76,10 @@ mod grid;
 use std::fmt;
 
 use nalgebra::Point3;
-use rayon::prelude::*;
 
 use crate::camera::Camera;
 use crate::mesh::{Mesh, MeshError};
-use crate::photo::LinearRgb;
+use crate::photo::{LinearRgb, SrgbImage};
 use crate::raster::{self, RasterError};
 use crate::template::{PartKind, Template};
 
@@ -222,8 +224,8 @@ pub struct ViewImage<'a> {
     /// Name for provenance and warnings ("front", "left_45", …).
     pub name: &'a str,
     pub camera: Camera,
-    /// The photo in linear light; the camera's pixel coordinates refer to it.
-    pub image: &'a LinearRgb,
+    /// The photo; the camera's pixel coordinates refer to it.
+    pub image: &'a SrgbImage,
 }
 
 /// What one view gave the texture.
@@ -479,7 +481,7 @@ fn check_views(views: &[ViewImage<'_>]) -> Result<(), TextureError> {
             name: v.name.to_string(),
             problem,
         };
-        let (w, h) = (v.image.width, v.image.height);
+        let (w, h) = (v.image.width(), v.image.height());
         if w == 0 || h == 0 {
             return Err(bad(format!("the image is empty ({w}×{h})")));
         }
@@ -489,19 +491,6 @@ fn check_views(views: &[ViewImage<'_>]) -> Result<(), TextureError> {
                 "the image ({w}×{h}) exceeds {} pixels",
                 raster::MAX_PIXELS
             )));
-        }
-        if v.image.pixels.len() as u64 != pixels {
-            return Err(bad(format!(
-                "the image is {w}×{h} but holds {} pixels",
-                v.image.pixels.len()
-            )));
-        }
-        if v.image
-            .pixels
-            .par_iter()
-            .any(|p| !p.iter().all(|c| c.is_finite()))
-        {
-            return Err(bad("the image holds non-finite pixel values".to_string()));
         }
         let c = &v.camera;
         if !(c.focal_px.is_finite() && c.focal_px > 0.0) {
