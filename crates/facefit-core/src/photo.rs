@@ -198,7 +198,14 @@ impl SrgbImage {
     /// Linear light at pixel coordinates `x` (bilinear; pixel centres at +0.5, clamped
     /// to the edge). The codes are decoded before they are interpolated: the result is
     /// that of interpolating the [`LinearRgb`] of [`SrgbImage::to_linear`].
+    ///
+    /// # Panics
+    /// If the image has no pixels.
     pub fn bilinear(&self, x: [f32; 2]) -> [f32; 3] {
+        assert!(
+            self.width > 0 && self.height > 0,
+            "an empty image has no pixels to sample"
+        );
         match &self.codes {
             Codes::Eight(codes) => self.bilinear_in(codes, srgb8_table(), x),
             Codes::Sixteen(codes) => self.bilinear_in(codes, srgb16_table(), x),

@@ -427,6 +427,12 @@ fn an_srgb_image_refuses_a_buffer_of_the_wrong_size() {
 }
 
 #[test]
+#[should_panic(expected = "an empty image has no pixels to sample")]
+fn an_empty_srgb_image_cannot_be_sampled() {
+    SrgbImage::from_srgb8(0, 3, Vec::new()).bilinear([0.5, 0.5]);
+}
+
+#[test]
 fn an_srgb_image_reads_its_codes_through_the_exact_curve() {
     // 8-bit: every code, the same linear light as LinearRgb::from_srgb8, codes unchanged.
     let codes: Vec<u8> = (0..=255u8).flat_map(|v| [v, 255 - v, v / 2]).collect();
