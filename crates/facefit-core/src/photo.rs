@@ -63,20 +63,10 @@ impl LinearRgb {
             "a {width}×{height} RGB8 image has {expected} bytes, not {}",
             srgb.len()
         );
-        let table = srgb8_table();
         LinearRgb {
             width,
             height,
-            pixels: srgb
-                .chunks_exact(3)
-                .map(|p| {
-                    [
-                        table[usize::from(p[0])],
-                        table[usize::from(p[1])],
-                        table[usize::from(p[2])],
-                    ]
-                })
-                .collect(),
+            pixels: decode_pixels(srgb, srgb8_table()),
         }
     }
 
@@ -270,10 +260,10 @@ fn decode_pixel<C: Copy + Into<usize>>(codes: &[C], table: &[f32], i: usize) -> 
     [table[p[0].into()], table[p[1].into()], table[p[2].into()]]
 }
 
+/// Every pixel of interleaved RGB `codes`, as [`decode_pixel`].
 fn decode_pixels<C: Copy + Into<usize>>(codes: &[C], table: &[f32]) -> Vec<[f32; 3]> {
-    codes
-        .chunks_exact(3)
-        .map(|p| [table[p[0].into()], table[p[1].into()], table[p[2].into()]])
+    (0..codes.len() / 3)
+        .map(|i| decode_pixel(codes, table, i))
         .collect()
 }
 
