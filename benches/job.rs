@@ -24,17 +24,6 @@ use serde_json::Value;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
-unsafe extern "C" {
-    fn mi_option_set(option: std::ffi::c_int, value: std::ffi::c_long);
-}
-
-/// As `facefit fit` sets it (src/main.rs, `purge_freed_memory_at_once`): mimalloc's
-/// `purge_delay` (option 15) to 0, freed memory returned at once.
-fn purge_freed_memory_at_once() {
-    // SAFETY: mi_option_set only stores the value mimalloc reads on its next purge.
-    unsafe { mi_option_set(15, 0) }
-}
-
 /// One view of the request: its photo's bytes and its landmarks.
 struct Shot {
     view: View,
@@ -119,8 +108,17 @@ fn job(scheme: &str, shots: &[Shot], format: &str, out: &Path) -> fit::Fit {
     fitted
 }
 
+/// As `facefit` does first thing (src/main.rs, `disable_transparent_huge_pages`).
+fn disable_transparent_huge_pages() {
+    // SAFETY: PR_SET_THP_DISABLE takes one integer argument; the others must be zero.
+    #[cfg(target_os = "linux")]
+    unsafe {
+        libc::prctl(libc::PR_SET_THP_DISABLE, 1, 0, 0, 0);
+    }
+}
+
 fn benches(c: &mut Criterion) {
-    purge_freed_memory_at_once();
+    disable_transparent_huge_pages();
     let (scheme, shots) = sample();
     let out = tempfile::tempdir().unwrap();
     let first = job(&scheme, &shots, "png", out.path());

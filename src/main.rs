@@ -22,42 +22,41 @@ use std::process::ExitCode;
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
+    disable_transparent_huge_pages();
     cli::run()
 }
 
-/// mimalloc's option `purge_delay` (its position in the `mi_option_e` enum of the v2
-/// series' mimalloc.h; the Rust binding names no constant for it). The test below
-/// checks the position by the option's documented default.
-const MI_OPTION_PURGE_DELAY: std::ffi::c_int = 15;
-
-unsafe extern "C" {
-    fn mi_option_set(option: std::ffi::c_int, value: std::ffi::c_long);
-}
-
-/// Has the allocator return freed memory to the system at once instead of 10 ms later
-/// (100 ms for whole arenas). A fit frees each stage's buffers just before the next
-/// stage allocates buffers of other sizes; with the delay both are resident together,
-/// which raised the sample fit's peak RSS from 348 MB to 377-405 MB. For the one-shot
-/// `facefit fit`, where the peak is what counts; the service keeps the delay, which
-/// spares its request path from returning and refaulting pages.
-pub fn purge_freed_memory_at_once() {
-    // SAFETY: mi_option_set only stores the value mimalloc reads on its next purge.
-    unsafe { mi_option_set(MI_OPTION_PURGE_DELAY, 0) }
+/// Turns transparent huge pages off for the process, before the work starts.
+///
+/// mimalloc advises its first 1 GiB arena `MADV_HUGEPAGE` on the first allocation,
+/// before `main`, so every fault in it zeroes a whole 2 MiB page; and each purge of a
+/// freed buffer splits such a page, so that the next buffer faults and zeroes another.
+/// A fit's stages allocate and free buffers of tens of megabytes one after another.
+/// Measured on the sample subject on this 2-core machine, `facefit fit` took 8.6-8.9 s
+/// with huge pages (5 s of it in the kernel zeroing pages); without them it takes
+/// 3.4-3.5 s (0.9-1.0 s of system time) and peaks at 357-363 MB instead of 377-405 MB.
+///
+/// The flag applies at fault time to every mapping of the process, the arena already
+/// advised included (`prctl(2)`, `PR_SET_THP_DISABLE`); mimalloc's own `allow_thp`
+/// option is read once, at its initialisation, which comes before `main`. Failure (a
+/// kernel without the flag) leaves the default, which is only slower.
+fn disable_transparent_huge_pages() {
+    // SAFETY: PR_SET_THP_DISABLE takes one integer argument and touches no memory of
+    // the caller; the trailing arguments must be zero.
+    #[cfg(target_os = "linux")]
+    unsafe {
+        libc::prctl(libc::PR_SET_THP_DISABLE, 1, 0, 0, 0);
+    }
 }
 
 #[cfg(test)]
 mod tests {
-    unsafe extern "C" {
-        fn mi_option_get(option: std::ffi::c_int) -> std::ffi::c_long;
-    }
-
     #[test]
-    fn option_15_is_mimallocs_purge_delay() {
-        // The documented defaults of purge_delay (10 ms) and of its neighbours in the
-        // enum, eager_commit_delay (1) and use_numa_nodes (0).
-        // SAFETY: reading an option has no preconditions.
-        let get = |option| unsafe { mi_option_get(option) };
-        let at = super::MI_OPTION_PURGE_DELAY;
-        assert_eq!([get(at - 1), get(at), get(at + 1)], [1, 10, 0]);
+    #[cfg(target_os = "linux")]
+    fn transparent_huge_pages_can_be_turned_off() {
+        super::disable_transparent_huge_pages();
+        // SAFETY: PR_GET_THP_DISABLE takes no argument; the trailing ones must be zero.
+        let flag = unsafe { libc::prctl(libc::PR_GET_THP_DISABLE, 0, 0, 0, 0) };
+        assert_eq!(flag, 1);
     }
 }
