@@ -24,6 +24,17 @@ use serde_json::Value;
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
+unsafe extern "C" {
+    fn mi_option_set(option: std::ffi::c_int, value: std::ffi::c_long);
+}
+
+/// As `facefit fit` sets it (src/main.rs, `purge_freed_memory_at_once`): mimalloc's
+/// `purge_delay` (option 15) to 0, freed memory returned at once.
+fn purge_freed_memory_at_once() {
+    // SAFETY: mi_option_set only stores the value mimalloc reads on its next purge.
+    unsafe { mi_option_set(15, 0) }
+}
+
 /// One view of the request: its photo's bytes and its landmarks.
 struct Shot {
     view: View,
@@ -119,6 +130,7 @@ fn disable_transparent_huge_pages() {
 
 fn benches(c: &mut Criterion) {
     disable_transparent_huge_pages();
+    purge_freed_memory_at_once();
     let (scheme, shots) = sample();
     let out = tempfile::tempdir().unwrap();
     let first = job(&scheme, &shots, "png", out.path());
