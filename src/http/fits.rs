@@ -537,8 +537,14 @@ pub async fn submit(
         })
         .await;
     let existing = match inserted {
-        Ok(Inserted::New) => None,
-        Ok(Inserted::Replayed(existing)) => Some(existing),
+        Ok(Inserted::New(job)) => {
+            metrics::counter!("facefit_fits_submitted_total").increment(1);
+            app.wake.notify_one();
+            // The job as inserted, queued: a worker may have claimed it by now, which
+            // its events and `GET` show.
+            return Ok(job_response(StatusCode::ACCEPTED, &job));
+        }
+        Ok(Inserted::Replayed(existing)) => existing,
         Ok(Inserted::Conflict) => {
             erase_job(&app, &id).await;
             return Err(Problem::invalid(
@@ -551,27 +557,18 @@ pub async fn submit(
             return Err(e.into());
         }
     };
-    if let Some(existing) = existing {
-        erase_job(&app, &id).await;
-        let job = app
-            .store
-            .job(&tenant, &existing)
-            .await?
-            .ok_or_else(|| no_such_job(&existing))?;
-        let mut response = job_response(StatusCode::ACCEPTED, &job);
-        response
-            .headers_mut()
-            .insert("idempotent-replayed", HeaderValue::from_static("true"));
-        return Ok(response);
-    }
-    metrics::counter!("facefit_fits_submitted_total").increment(1);
-    app.wake.notify_one();
+    // A replay: this request's photos go, the existing job answers.
+    erase_job(&app, &id).await;
     let job = app
         .store
-        .job(&tenant, &id)
+        .job(&tenant, &existing)
         .await?
-        .ok_or_else(|| no_such_job(&id))?;
-    Ok(job_response(StatusCode::ACCEPTED, &job))
+        .ok_or_else(|| no_such_job(&existing))?;
+    let mut response = job_response(StatusCode::ACCEPTED, &job);
+    response
+        .headers_mut()
+        .insert("idempotent-replayed", HeaderValue::from_static("true"));
+    Ok(response)
 }
 
 /// Erases a job's files off the reactor (errors are logged).

@@ -192,9 +192,11 @@ pub enum Outcome {
 }
 
 /// What `insert_job` did.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone)]
 pub enum Inserted {
-    New,
+    /// The job, as inserted (read in the inserting transaction: no worker has claimed
+    /// it yet).
+    New(Box<Job>),
     /// The idempotency key was used before with the same body: that job.
     Replayed(String),
     /// The idempotency key was used before with a different body.
@@ -305,8 +307,8 @@ impl Store {
 
     // ── jobs ───────────────────────────────────────────────────────────────────────
 
-    /// Inserts a queued job (committed before this returns), or finds the job an
-    /// idempotency key already names.
+    /// Inserts a queued job (committed before this returns) and returns it as inserted,
+    /// or finds the job an idempotency key already names.
     pub async fn insert_job(&self, job: NewJob<'_>) -> Result<Inserted> {
         let mut tx = self.begin().await?;
         let now = now_ms();
@@ -350,8 +352,13 @@ impl Store {
         .bind(now)
         .execute(&mut *tx)
         .await?;
+        let row = sqlx::query(select_job!("WHERE id = ?"))
+            .bind(job.id)
+            .fetch_one(&mut *tx)
+            .await?;
+        let inserted = Job::from_row(&row)?;
         tx.commit().await?;
-        Ok(Inserted::New)
+        Ok(Inserted::New(Box::new(inserted)))
     }
 
     /// The job `id` of `tenant` (another tenant's job is `None`, as a missing one).
