@@ -11,26 +11,15 @@ use facefit_core::error::ImportLimits;
 use facefit_core::gltf::{GlbOptions, write_glb};
 use facefit_core::template;
 
-/// The allocator `facefit` runs with (src/main.rs), so the hot paths are timed as the
-/// service runs them.
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
-/// As `facefit` does first thing (src/main.rs, `disable_transparent_huge_pages`).
-fn disable_transparent_huge_pages() {
-    // SAFETY: PR_SET_THP_DISABLE takes one integer argument; the others must be zero.
-    #[cfg(target_os = "linux")]
-    unsafe {
-        libc::prctl(libc::PR_SET_THP_DISABLE, 1, 0, 0, 0);
-    }
-}
+#[path = "common/allocator.rs"]
+mod allocator;
 
 fn read(rel: &str) -> Vec<u8> {
     std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/").to_string() + rel).expect(rel)
 }
 
 fn benches(c: &mut Criterion) {
-    disable_transparent_huge_pages();
+    allocator::disable_transparent_huge_pages();
     c.bench_function("template/decode_default", |b| {
         b.iter(|| template::default_template().unwrap())
     });

@@ -20,20 +20,8 @@ use facefit_core::photo::{self, LinearRgb, Photo, PhotoLimits};
 use nalgebra::Point2;
 use serde_json::Value;
 
-/// The allocator `facefit` runs with (src/main.rs), so the job is timed as it runs there.
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
-unsafe extern "C" {
-    fn mi_option_set(option: std::ffi::c_int, value: std::ffi::c_long);
-}
-
-/// As `facefit fit` sets it (src/main.rs, `purge_freed_memory_at_once`): mimalloc's
-/// `purge_delay` (option 15) to 0, freed memory returned at once.
-fn purge_freed_memory_at_once() {
-    // SAFETY: mi_option_set only stores the value mimalloc reads on its next purge.
-    unsafe { mi_option_set(15, 0) }
-}
+#[path = "common/allocator.rs"]
+mod allocator;
 
 /// One view of the request: its photo's bytes and its landmarks.
 struct Shot {
@@ -119,18 +107,9 @@ fn job(scheme: &str, shots: &[Shot], format: &str, out: &Path) -> fit::Fit {
     fitted
 }
 
-/// As `facefit` does first thing (src/main.rs, `disable_transparent_huge_pages`).
-fn disable_transparent_huge_pages() {
-    // SAFETY: PR_SET_THP_DISABLE takes one integer argument; the others must be zero.
-    #[cfg(target_os = "linux")]
-    unsafe {
-        libc::prctl(libc::PR_SET_THP_DISABLE, 1, 0, 0, 0);
-    }
-}
-
 fn benches(c: &mut Criterion) {
-    disable_transparent_huge_pages();
-    purge_freed_memory_at_once();
+    allocator::disable_transparent_huge_pages();
+    allocator::purge_freed_memory_at_once();
     let (scheme, shots) = sample();
     let out = tempfile::tempdir().unwrap();
     let first = job(&scheme, &shots, "png", out.path());
