@@ -298,6 +298,9 @@ pub struct DepthRaster {
     /// Camera-space depth per pixel of the rectangle (row-major), `f32::INFINITY` where
     /// empty: the same values as [`Raster::depth`].
     pub depth: Vec<f32>,
+    /// The front triangle per pixel of the rectangle ([`Raster::EMPTY`] where empty) if
+    /// asked for, as in [`Raster::triangle`]; else empty.
+    pub triangle: Vec<u32>,
 }
 
 impl DepthRaster {
@@ -308,6 +311,16 @@ impl DepthRaster {
         }
         let i = (y - self.y0) as usize * self.w as usize + (x - self.x0) as usize;
         self.depth[i]
+    }
+
+    /// Front triangle at image pixel `(x, y)` ([`Raster::EMPTY`] outside the stored
+    /// rectangle, or if the triangles were not kept).
+    pub fn triangle_at(&self, x: u32, y: u32) -> u32 {
+        if x < self.x0 || y < self.y0 || x >= self.x0 + self.w || y >= self.y0 + self.h {
+            return Raster::EMPTY;
+        }
+        let i = (y - self.y0) as usize * self.w as usize + (x - self.x0) as usize;
+        self.triangle.get(i).copied().unwrap_or(Raster::EMPTY)
     }
 
     /// Per pixel of the stored rectangle, the largest depth at which a point falling in
@@ -363,6 +376,7 @@ impl DepthRaster {
             w: self.w,
             h: self.h,
             limit,
+            outside_visible: true,
         }
     }
 }
@@ -378,8 +392,12 @@ pub struct VisibilityMap {
     pub y0: u32,
     pub w: u32,
     pub h: u32,
-    /// Largest visible depth per pixel of the rectangle (infinite: always visible).
+    /// Largest visible depth per pixel of the rectangle (infinite: always visible; 0:
+    /// never, as every visible point lies beyond the near plane).
     pub limit: Vec<f32>,
+    /// Whether points falling in the image outside the rectangle (where nothing was
+    /// drawn) are visible.
+    pub outside_visible: bool,
 }
 
 impl VisibilityMap {
@@ -398,7 +416,7 @@ impl VisibilityMap {
             (y as u32).min(self.height - 1),
         );
         if px < self.x0 || py < self.y0 || px >= self.x0 + self.w || py >= self.y0 + self.h {
-            return true;
+            return self.outside_visible;
         }
         let i = (py - self.y0) as usize * self.w as usize + (px - self.x0) as usize;
         z <= self.limit[i]
@@ -406,14 +424,16 @@ impl VisibilityMap {
 }
 
 /// Renders the depth of `triangles` seen through `view` like [`rasterize`] (the same
-/// coverage and depths), but keeps only the depth, and only over the bounding rectangle
-/// of the covered pixels grown by one pixel (clamped to the image): 4 bytes per pixel of
-/// the head's extent in the image instead of 20 per image pixel.
+/// coverage and depths), but keeps only the depth, and with `keep_triangles` the front
+/// triangle, and only over the bounding rectangle of the covered pixels grown by one
+/// pixel (clamped to the image): 4 (or 8) bytes per pixel of the head's extent in the
+/// image instead of 20 per image pixel.
 pub fn rasterize_depth(
     positions: &[Point3<f64>],
     triangles: &[[u32; 3]],
     view: &View,
     cull_backfaces: bool,
+    keep_triangles: bool,
 ) -> Result<DepthRaster, RasterError> {
     check_input(positions, triangles, view)?;
     let scene = Scene::new(positions, triangles, view, cull_backfaces);
@@ -446,8 +466,13 @@ pub fn rasterize_depth(
         }
     };
     let mut depth = vec![f32::INFINITY; rect.w * rect.h];
+    let mut triangle = if keep_triangles {
+        vec![Raster::EMPTY; depth.len()]
+    } else {
+        Vec::new()
+    };
     if rect.w > 0 {
-        scene.draw_banded(rect, &mut depth, &mut [], &mut []);
+        scene.draw_banded(rect, &mut depth, &mut triangle, &mut []);
     }
     Ok(DepthRaster {
         width: view.width,
@@ -457,6 +482,7 @@ pub fn rasterize_depth(
         w: rect.w as u32,
         h: rect.h as u32,
         depth,
+        triangle,
     })
 }
 
@@ -543,7 +569,7 @@ struct Rect {
 }
 
 /// Buffers over a rectangle of the image being drawn into; `triangle` and `barycentric`
-/// are either as long as `depth` or empty (depth only).
+/// are each either as long as `depth` or empty (not kept).
 struct Target<'a> {
     rect: Rect,
     depth: &'a mut [f32],
@@ -671,29 +697,18 @@ impl<'a> Scene<'a> {
     ) {
         let bins = self.bins(rect.y0, rect.h);
         let stride = rect.w * BAND_ROWS;
-        let full = !triangle.is_empty();
-        let mut tri_chunks: Vec<&mut [u32]> = if full {
-            triangle.chunks_mut(stride).collect()
-        } else {
-            Vec::new()
-        };
-        let mut bary_chunks: Vec<&mut [[f32; 3]]> = if full {
-            barycentric.chunks_mut(stride).collect()
-        } else {
-            Vec::new()
-        };
-        let mut jobs: Vec<BandJob<'_>> = Vec::new();
-        for (b, d) in depth.chunks_mut(stride).enumerate() {
-            let (t, ba): (&mut [u32], &mut [[f32; 3]]) = if full {
-                (
-                    std::mem::take(&mut tri_chunks[b]),
-                    std::mem::take(&mut bary_chunks[b]),
-                )
-            } else {
-                (&mut [], &mut [])
-            };
-            jobs.push((b, d, t, ba));
-        }
+        // Either buffer may be empty (not kept): its bands are empty slices then.
+        let mut tri_chunks = triangle.chunks_mut(stride);
+        let mut bary_chunks = barycentric.chunks_mut(stride);
+        let jobs: Vec<BandJob<'_>> = depth
+            .chunks_mut(stride)
+            .enumerate()
+            .map(|(b, d)| {
+                let t = tri_chunks.next().unwrap_or_default();
+                let ba = bary_chunks.next().unwrap_or_default();
+                (b, d, t, ba)
+            })
+            .collect();
         jobs.into_par_iter()
             .for_each(|(b, depth, triangle, barycentric)| {
                 let rows = depth.len() / rect.w;
@@ -979,7 +994,8 @@ impl Target<'_> {
         ];
 
         let width = r.w;
-        let full = !self.triangle.is_empty();
+        let (keep_triangle, keep_barycentric) =
+            (!self.triangle.is_empty(), !self.barycentric.is_empty());
         let inv_z = [v[0].inv_z, v[1].inv_z, v[2].inv_z];
         let [w0, w1, w2] = [v[0].weights, v[1].weights, v[2].weights];
         for y in y0..=y1 {
@@ -1019,10 +1035,12 @@ impl Target<'_> {
                     continue;
                 }
                 *depth = z;
-                if full {
+                if keep_triangle {
+                    self.triangle[start + o] = index;
+                }
+                if keep_barycentric {
                     let m = [p[0] * inv_q, p[1] * inv_q, p[2] * inv_q];
                     let weight = |k: usize| (m[0] * w0[k] + m[1] * w1[k] + m[2] * w2[k]) as f32;
-                    self.triangle[start + o] = index;
                     self.barycentric[start + o] = [weight(0), weight(1), weight(2)];
                 }
             }
@@ -1112,7 +1130,7 @@ mod tests {
         let (positions, triangles, view) = scene();
         let full = rasterize(&positions, &triangles, &view, false).unwrap();
         assert!(full.covered() > 500);
-        let depth = rasterize_depth(&positions, &triangles, &view, false).unwrap();
+        let depth = rasterize_depth(&positions, &triangles, &view, false, true).unwrap();
         let rows = rasterize_rows(&positions, &triangles, &view, false, |_, px| {
             px.collect::<Vec<_>>()
         })
@@ -1121,6 +1139,7 @@ mod tests {
             for x in 0..view.width {
                 let i = (y * view.width + x) as usize;
                 assert_eq!(depth.depth_at(x, y).to_bits(), full.depth[i].to_bits());
+                assert_eq!(depth.triangle_at(x, y), full.triangle[i]);
             }
             let covered: Vec<(usize, u32, [f32; 3])> = (0..view.width as usize)
                 .map(|x| y as usize * view.width as usize + x)
@@ -1141,7 +1160,7 @@ mod tests {
     fn visibility_map_agrees_with_is_visible() {
         let (positions, triangles, view) = scene();
         let full = rasterize(&positions, &triangles, &view, false).unwrap();
-        let map = rasterize_depth(&positions, &triangles, &view, false)
+        let map = rasterize_depth(&positions, &triangles, &view, false, false)
             .unwrap()
             .visibility(0.01);
         let (mut checked, mut visible) = (0, 0);

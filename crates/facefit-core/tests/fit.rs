@@ -191,10 +191,11 @@ fn fitting_generated_subjects_recovers_shape_and_texture() {
         );
         assert!(landmark_mm < 1.5, "{landmark_mm}");
         assert!(surface_mean < 2.0, "{surface_mean}");
-        // The target is 28 dB; this fit reaches about 24 (the fitted neck and the
-        // eyelid and lip margins pick up background, eyeball and teeth colours where the
-        // fitted surface is off by a millimetre): held here so it cannot regress.
-        assert!(psnr > 23.0, "{psnr}");
+        // The target. Without the texture's outline and parts margins this fit
+        // reached about 24 dB: where the fitted surface is off by millimetres (the neck,
+        // the crown, the eyelid and lip margins) texels took the background's, the
+        // eyeballs' and the teeth's colours.
+        assert!(psnr >= 28.0, "{psnr}");
         // The GLB carries the texture, the six expressions and the transferred shapes.
         let png = facefit_core::photo::encode_png(&fitted.texture.texture);
         let glb = fitted

@@ -246,12 +246,24 @@ fn fuse_timed(views: &[ViewImage], config: &TextureConfig, label: &str) -> Fused
     fused
 }
 
-/// The fusion of the five equal-exposure photos at the default configuration.
+/// The configuration for photos rendered from the very surface being textured: the
+/// defaults without the margins that guard a fitted surface against misregistration
+/// (measured on their own in `margins_keep_the_background_off_a_misregistered_surface`).
+fn exact_geometry(size: u32) -> TextureConfig {
+    TextureConfig {
+        outline_margin: 0.0,
+        parts_margin: 0.0,
+        ..TextureConfig::with_size(size)
+    }
+}
+
+/// The fusion of the five equal-exposure photos at the default configuration for exact
+/// geometry.
 fn baseline() -> &'static Fused {
     static F: OnceLock<Fused> = OnceLock::new();
     F.get_or_init(|| {
         let views = view_images(photos());
-        fuse_timed(&views, &TextureConfig::with_size(SIZE), "baseline")
+        fuse_timed(&views, &exact_geometry(SIZE), "baseline")
     })
 }
 
@@ -479,16 +491,12 @@ fn gain_compensation_removes_exposure_differences() {
         })
         .collect();
     let views = view_images(&exposed);
-    let on = fuse_timed(
-        &views,
-        &TextureConfig::with_size(SIZE),
-        "exposures, gains on",
-    );
+    let on = fuse_timed(&views, &exact_geometry(SIZE), "exposures, gains on");
     let off = fuse_timed(
         &views,
         &TextureConfig {
             gain_compensation: false,
-            ..TextureConfig::with_size(SIZE)
+            ..exact_geometry(SIZE)
         },
         "exposures, gains off",
     );
@@ -550,6 +558,59 @@ fn profile_views_give_no_colour_to_the_far_cheek() {
     assert!(far_left > 10_000 && far_right > 10_000);
 }
 
+/// A fitted surface is never exactly the photographed one. Fusing the photos onto the
+/// template grown by 2% about its centre (its outline up to about 3 mm outside the
+/// photographed one): without margins the texels along the outline take the background's
+/// colour; with the default margins they are filled from their neighbours instead.
+#[test]
+fn margins_keep_the_background_off_a_misregistered_surface() {
+    let t = template();
+    let views = view_images(photos());
+    let (lo, hi) = t.mesh.positions.iter().fold(
+        (
+            Vector3::repeat(f64::INFINITY),
+            Vector3::repeat(f64::NEG_INFINITY),
+        ),
+        |(lo, hi), p| (lo.inf(&p.coords), hi.sup(&p.coords)),
+    );
+    let centre = Point3::from((lo + hi) / 2.0);
+    let grown: Vec<Point3<f64>> = t
+        .mesh
+        .positions
+        .iter()
+        .map(|p| centre + (p - centre) * 1.02)
+        .collect();
+    let island = |i: usize| texel_points()[i].is_some();
+    // Every known colour has a channel above 0.4; the background is below 0.03.
+    let dark = |fused: &Fused| {
+        (0..fused.texture.pixels.len())
+            .filter(|&i| island(i) && fused.texture.pixels[i].iter().all(|&c| c < 0.3))
+            .count()
+    };
+    let fuse_grown = |config: &TextureConfig, label: &str| {
+        let start = Instant::now();
+        let fused = fuse(&grown, &t.mesh, skin_triangles(t), &views, config).unwrap();
+        println!("fuse [{label}]: {:.2?}", start.elapsed());
+        fused
+    };
+    let off = fuse_grown(&exact_geometry(SIZE), "grown, margins off");
+    let on = fuse_grown(&TextureConfig::with_size(SIZE), "grown, default margins");
+    let (dark_off, dark_on) = (dark(&off), dark(&on));
+    let psnr_off = psnr(&off.texture.pixels, &known().pixels, island);
+    let psnr_on = psnr(&on.texture.pixels, &known().pixels, island);
+    println!(
+        "grown 2%: dark island texels {dark_off} without margins, {dark_on} with; island \
+         PSNR {psnr_off:.2} dB without, {psnr_on:.2} dB with; seen {:.1}% without, {:.1}% with",
+        100.0 * off.provenance.seen_share,
+        100.0 * on.provenance.seen_share
+    );
+    save_png("grown_margins_off.png", &off.texture);
+    save_png("grown_margins_on.png", &on.texture);
+    assert!(dark_off > 500, "{dark_off}");
+    assert!(dark_on * 20 < dark_off, "{dark_on} vs {dark_off}");
+    assert!(psnr_on > psnr_off + 1.0, "{psnr_on} vs {psnr_off}");
+}
+
 #[test]
 fn holes_are_filled_and_islands_dilated() {
     // Two views leave the back and the right of the head unseen.
@@ -559,7 +620,7 @@ fn holes_are_filled_and_islands_dilated() {
         .filter(|(k, _)| *k == 0 || *k == LEFT_45)
         .map(|(_, v)| v)
         .collect();
-    let fused = fuse_timed(&views, &TextureConfig::with_size(SIZE), "two views");
+    let fused = fuse_timed(&views, &exact_geometry(SIZE), "two views");
     save_png("two_views.png", &fused.texture);
     let p = &fused.provenance;
     println!(
@@ -622,7 +683,7 @@ fn cylindrical_atlas_round_trip() {
     let views = view_images(photos());
     let config = TextureConfig {
         uv: UvMode::Cylindrical,
-        ..TextureConfig::with_size(SIZE)
+        ..exact_geometry(SIZE)
     };
     let fused = fuse_timed(&views, &config, "cylindrical");
     let atlas = &fused.atlas;
@@ -699,6 +760,21 @@ fn bad_input_is_an_error_and_a_useless_view_a_warning() {
         run(&m.positions, &views, &bad_config),
         Err(TextureError::BadConfig(_))
     ));
+    for bad_margin in [
+        TextureConfig {
+            outline_margin: f64::NAN,
+            ..config
+        },
+        TextureConfig {
+            parts_margin: 0.5,
+            ..config
+        },
+    ] {
+        assert!(matches!(
+            run(&m.positions, &views, &bad_margin),
+            Err(TextureError::BadConfig(_))
+        ));
+    }
     let too_many_bands = TextureConfig {
         bands: Some(10),
         ..config
@@ -824,7 +900,7 @@ fn fuse_at_2048_in_release() {
     }
     let views = view_images(photos());
     let before = memory_kib();
-    let fused = fuse_timed(&views, &TextureConfig::with_size(2048), "2048²");
+    let fused = fuse_timed(&views, &exact_geometry(2048), "2048²");
     if let (Some((rss, _)), Some((_, peak))) = (before, memory_kib()) {
         println!(
             "process memory: {} MB resident before fuse, peak {} MB (≈ {} MB for fuse, \

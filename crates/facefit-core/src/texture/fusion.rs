@@ -11,7 +11,7 @@ use rayon::prelude::*;
 use crate::camera::Camera;
 use crate::mesh::Mesh;
 use crate::photo::{LinearRgb, SrgbImage};
-use crate::raster::{self, View, VisibilityMap};
+use crate::raster::{self, DepthRaster, Raster, View, VisibilityMap};
 
 use super::atlas::{self, TexelMap, UvAtlas};
 use super::gain;
@@ -28,8 +28,9 @@ struct Surface<'a> {
     normals: Vec<Vector3<f64>>,
     /// Position indices of each atlas triangle's corners.
     corners: Vec<[u32; 3]>,
-    /// Largest extent of the textured positions' bounding box.
+    /// Largest extent of the textured positions' bounding box, and its centre.
     extent: f64,
+    centre: Point3<f64>,
 }
 
 impl<'a> Surface<'a> {
@@ -57,11 +58,17 @@ impl<'a> Surface<'a> {
             *n = n.try_normalize(0.0).unwrap_or_else(Vector3::zeros);
         }
         let extent = (hi - lo).max().max(0.0);
+        let centre = if extent > 0.0 {
+            Point3::from((lo + hi) / 2.0)
+        } else {
+            Point3::origin()
+        };
         Surface {
             positions,
             normals,
             corners,
             extent,
+            centre,
         }
     }
 
@@ -311,6 +318,8 @@ pub(super) struct Fusion<'a> {
     names: Vec<&'a str>,
     /// The whole mesh as position-index triangles (the occluders).
     occluders: Vec<[u32; 3]>,
+    /// Per mesh triangle: whether it is textured (skin).
+    textured: Vec<bool>,
     positions: &'a [Point3<f64>],
     config: TextureConfig,
 }
@@ -337,6 +346,10 @@ impl<'a> Fusion<'a> {
             .map(|&(t, q)| surface.plane(t, q))
             .collect();
         let occluders = mesh.position_triangles();
+        let mut textured = vec![false; occluders.len()];
+        for &t in &atlas.source_triangle {
+            textured[t as usize] = true;
+        }
         let f32s = |v: &Vector3<f64>| [v.x as f32, v.y as f32, v.z as f32];
         let geometry = views
             .iter()
@@ -366,6 +379,7 @@ impl<'a> Fusion<'a> {
             views: geometry,
             names: views.iter().map(|v| v.name).collect(),
             occluders,
+            textured,
             positions,
             config: *config,
         })
@@ -407,6 +421,78 @@ impl<'a> Fusion<'a> {
             .collect()
     }
 
+    /// The head's size in the photo of `geo`, pixels: its extent as projected at the
+    /// depth of its centre (0 if the centre is not in front of the camera).
+    fn size_px(&self, geo: &ViewGeometry<'_>) -> f64 {
+        let depth = geo.camera.to_camera(&self.surface.centre).z;
+        if depth > 0.0 {
+            self.surface.extent * geo.camera.focal_px / depth
+        } else {
+            0.0
+        }
+    }
+
+    /// Makes the pixels of `visibility` that lie within `outline` pixels of a pixel
+    /// showing nothing (the background), or within `parts` pixels of one showing a
+    /// triangle that is not textured (eyes, teeth), never visible; and so everything
+    /// outside the drawn rectangle, which shows nothing.
+    fn distrust_edges(
+        &self,
+        visibility: &mut VisibilityMap,
+        depth: &DepthRaster,
+        outline: f32,
+        parts: f32,
+    ) {
+        let grid = Grid {
+            width: depth.w as usize,
+            height: depth.h as usize,
+            wrap_x: false,
+        };
+        // What each pixel shows.
+        #[derive(PartialEq)]
+        enum Shows {
+            Skin,
+            Nothing,
+            Part,
+        }
+        let shows: Vec<Shows> = depth
+            .triangle
+            .iter()
+            .map(|&t| match self.textured.get(t as usize) {
+                _ if t == Raster::EMPTY => Shows::Nothing,
+                Some(true) => Shows::Skin,
+                _ => Shows::Part,
+            })
+            .collect();
+        let mut distrusted = vec![false; shows.len()];
+        let mut scratch = Vec::new();
+        for (margin, edge) in [(outline, Shows::Nothing), (parts, Shows::Part)] {
+            if margin <= 0.0 {
+                continue;
+            }
+            let mut distance: Vec<f32> = shows
+                .iter()
+                .map(|s| if *s == edge { 0.0 } else { f32::INFINITY })
+                .collect();
+            let reach = margin.ceil() as usize + 1;
+            grid::chamfer_in_place(grid, &mut distance, reach, &mut scratch);
+            for (out, d) in distrusted.iter_mut().zip(&distance) {
+                *out |= *d < margin;
+            }
+        }
+        for (limit, _) in visibility
+            .limit
+            .iter_mut()
+            .zip(&distrusted)
+            .filter(|(_, d)| **d)
+        {
+            *limit = 0.0;
+        }
+        if outline > 0.0 {
+            visibility.outside_visible = false;
+        }
+    }
+
     /// Per island texel and view (`K` entries per texel), the quantised `c^β` of the
     /// positional certainty (`c^β · 65535`, at least 1 where the view is valid; 0: not
     /// valid), and each view's valid count and footprint sums.
@@ -419,8 +505,22 @@ impl<'a> Fusion<'a> {
             .par_iter()
             .map(|geo| {
                 let view = geo.raster_view();
-                let depth = raster::rasterize_depth(self.positions, &self.occluders, &view, false)?;
-                Ok((depth.visibility(tolerance), self.footprints(&view)))
+                let size = self.size_px(geo);
+                let outline = (self.config.outline_margin * size) as f32;
+                let parts = (self.config.parts_margin * size) as f32;
+                let margins = outline > 0.0 || parts > 0.0;
+                let depth = raster::rasterize_depth(
+                    self.positions,
+                    &self.occluders,
+                    &view,
+                    false,
+                    margins,
+                )?;
+                let mut visibility = depth.visibility(tolerance);
+                if margins {
+                    self.distrust_edges(&mut visibility, &depth, outline, parts);
+                }
+                Ok((visibility, self.footprints(&view)))
             })
             .collect::<Result<Vec<(VisibilityMap, Vec<f32>)>, TextureError>>()?;
         // Per raster triangle and view: whether the triangle faces away from the camera

@@ -16,6 +16,13 @@
 //!    depth-only z-buffer ([`raster::rasterize_depth`]). The z-buffer ignores the camera's
 //!    radial distortion (the colour sample does not). Surface points and normals are
 //!    evaluated in `f32` from per-triangle affine maps of the texel coordinates.
+//!    **Margins.** The surface is a fitted one, off by millimetres where no landmark
+//!    holds it, so photo pixels near what is not skin are not trusted: within
+//!    `outline_margin` × the head's projected size of the background (the head's
+//!    outline) and within `parts_margin` × that size of a triangle that is not
+//!    textured (eyes, teeth, mouth), by chamfer distance over the z-buffer's front
+//!    triangles, texels are not valid in that view. Texels no view sees elsewhere
+//!    become holes (step 6) rather than taking the background's colour.
 //! 3. **Weights.** `w_k = c_k^β · F_k`, with the positional certainty
 //!    `c_k = n·(C_k − p)/‖C_k − p‖` and the feather `F_k = smoothstep(0, d_f, dist_k)`,
 //!    where `dist_k` is the chamfer distance in texels to the nearest island texel that
@@ -56,8 +63,9 @@
 //! itself (12 B per texel) comes on top at the end, when the per-view buffers are
 //! gone. Before the blend, while valid texels are found and weighed, the certainties
 //! (2K B per island texel) and feathers (2K B) are held, and first the views'
-//! depth-only z-buffers and visibility limits (8 B per pixel of the head's extent in
-//! the photo), all views at once. Never more than one view's pyramid exists at a time.
+//! z-buffers and visibility limits (per pixel of the head's extent in the photo: 8 B,
+//! and while the margins are found 10 B more for the front triangle, what it shows and
+//! a distance), all views at once. Never more than one view's pyramid exists at a time.
 //! The photos come on top as they were decoded, [`SrgbImage`]s of 3 B per pixel (6 B
 //! for 16-bit ones; 29 MB for five 1600×1200 photos), read through the sRGB table where
 //! a texel samples them.
@@ -96,6 +104,8 @@ pub const HOLE_WEIGHT: f32 = 1e-3;
 
 /// Largest feather width accepted, texels.
 const MAX_FEATHER: f32 = 1024.0;
+/// Largest edge margin accepted, a fraction of the head's size.
+const MAX_EDGE_MARGIN: f64 = 0.1;
 /// A view whose mean texel footprint is below this many pixels is upsampled.
 const UNDERSAMPLED_PX: f64 = 0.5;
 /// Depth tolerance of the visibility test, as a fraction of the head's largest extent.
@@ -137,6 +147,16 @@ pub struct TextureConfig {
     pub feather_texels: f32,
     /// Margin at the photo borders whose pixels are not used, pixels (default 2).
     pub border_px: f64,
+    /// Margin inside the head's outline in each photo whose pixels are not used, as a
+    /// fraction of the head's size (default 0.03; 0: off). A fitted surface is off by
+    /// millimetres where no landmark holds it (the crown, the neck), so a texel near
+    /// the outline would take the background's colour; it is filled from its
+    /// neighbours instead when no photo sees it away from the outline.
+    pub outline_margin: f64,
+    /// Margin around the parts of the head that are not skin in each photo — the eyes,
+    /// teeth and mouth — whose pixels are not used, as a fraction of the head's size
+    /// (default 0.005; 0: off). Landmarks hold the surface there to about a millimetre.
+    pub parts_margin: f64,
     /// Fit one gain per view and channel on the overlaps and apply it before blending
     /// (default on).
     pub gain_compensation: bool,
@@ -163,6 +183,8 @@ impl TextureConfig {
             min_certainty: 0.25,
             feather_texels: 16.0,
             border_px: 2.0,
+            outline_margin: 0.03,
+            parts_margin: 0.005,
             gain_compensation: true,
             bands: None,
             dilate: None,
@@ -199,6 +221,13 @@ impl TextureConfig {
         }
         if !(self.border_px.is_finite() && self.border_px >= 0.0) {
             return bad("border_px must be finite and not negative");
+        }
+        let margin = |m: f64| m.is_finite() && (0.0..=MAX_EDGE_MARGIN).contains(&m);
+        if !margin(self.outline_margin) {
+            return bad("outline_margin must be finite and in 0..=0.1");
+        }
+        if !margin(self.parts_margin) {
+            return bad("parts_margin must be finite and in 0..=0.1");
         }
         let bands = self.bands();
         if bands == 0 || bands > self.size.trailing_zeros() {
