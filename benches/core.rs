@@ -184,19 +184,33 @@ fn benches(c: &mut Criterion) {
         b.iter(|| black_box(&ramp).to_srgb8())
     });
 
+    // The defaults, and the same without the outline and parts margins (what they cost).
     let config = facefit_core::texture::TextureConfig::with_size(2048);
-    c.bench_function("texture/fuse_5_views_1600x1200_to_2048", |b| {
-        b.iter(|| {
-            facefit_core::texture::fuse(
-                &t.mesh.positions,
-                &t.mesh,
-                facefit_core::texture::skin_triangles(&t),
-                black_box(&views),
-                &config,
-            )
-            .unwrap()
-        })
-    });
+    let no_margins = facefit_core::texture::TextureConfig {
+        outline_margin: 0.0,
+        parts_margin: 0.0,
+        ..config
+    };
+    for (name, config) in [
+        ("texture/fuse_5_views_1600x1200_to_2048", config),
+        (
+            "texture/fuse_5_views_1600x1200_to_2048_without_margins",
+            no_margins,
+        ),
+    ] {
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                facefit_core::texture::fuse(
+                    &t.mesh.positions,
+                    &t.mesh,
+                    facefit_core::texture::skin_triangles(&t),
+                    black_box(&views),
+                    &config,
+                )
+                .unwrap()
+            })
+        });
+    }
 }
 
 /// Five 1600×1200 photos of the template (yaw 0, ±45°, ±90°): the skin shows a
