@@ -534,12 +534,20 @@ fn landmark_data(
         }
         values[i] = d;
     }
-    // Two landmarks landing (nearly) on one point would fold the surface between them.
-    // Schemes have tens of landmarks: the pairwise test is cheaper than any index.
+    // Two landmarks landing (nearly) on one point would fold the surface between them,
+    // unless they lie close together on the template already: ibug68 puts the inner lip
+    // points of a closed mouth on one point (0.8 mm apart on the default template), and
+    // closing them pinches nothing. Schemes have tens of landmarks: the pairwise test is
+    // cheaper than any index.
     let targets: Vec<Point3<f64>> = centres.iter().zip(&values).map(|(c, d)| c + d).collect();
     const SAME_POINT: f64 = 1e-4;
-    for (i, t) in targets.iter().enumerate() {
-        if let Some(j) = (0..i).find(|&j| (targets[j] - t).norm() < SAME_POINT) {
+    const CLOSE_ON_TEMPLATE: f64 = 2e-3;
+    let folds = |i: usize, j: usize| {
+        (targets[j] - targets[i]).norm() < SAME_POINT
+            && (centres[j] - centres[i]).norm() >= CLOSE_ON_TEMPLATE
+    };
+    for i in 0..targets.len() {
+        if let Some(j) = (0..i).find(|&j| folds(i, j)) {
             return Err(DeformError::DuplicateTargets {
                 a: scheme.landmarks[j].name.clone(),
                 b: scheme.landmarks[i].name.clone(),

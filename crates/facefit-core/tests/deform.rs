@@ -334,6 +334,20 @@ fn bad_edits_are_typed_errors_naming_the_landmark() {
     let onto = get("subnasale") - get("pronasale");
     let e = deform(t, w, "facefit48", &[("pronasale", onto)], &c).unwrap_err();
     assert!(matches!(e, DeformError::DuplicateTargets { .. }), "{e}");
+    // Closing the mouth is no fold: ibug68's inner lip points 62 and 66 lie 0.8 mm apart
+    // on the template, and a closed mouth puts them on one point.
+    let pts = t.landmark_positions("ibug68").unwrap();
+    let get = |n: &str| pts.iter().find(|(m, _)| *m == n).unwrap().1;
+    let gap = get("62") - get("66");
+    assert!(gap.norm() < 2e-3, "{}", gap.norm());
+    let closed = deform(t, w, "ibug68", &[("66", gap)], &c).unwrap();
+    let lip = t.scheme("ibug68").unwrap().bindings[66].point;
+    let landed = t.surface_point_on(lip, &closed.positions);
+    assert!(
+        (landed - get("62")).norm() < 1e-6,
+        "{}",
+        (landed - get("62")).norm()
+    );
     let e = deform(t, w, "nope", &[], &c).unwrap_err();
     assert!(matches!(e, DeformError::UnknownScheme(_)));
 }
