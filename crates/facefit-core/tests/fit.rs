@@ -64,150 +64,211 @@ fn render_skin(
     (pixels, mask)
 }
 
+/// What one fit of a generated subject measured.
+struct Measured {
+    landmark_mm: f64,
+    surface_mean_mm: f64,
+    surface_p90_mm: f64,
+    novel_psnr_db: f64,
+}
+
+/// Fits the generated subject of `identity` with landmarks of `scheme` (800×600 photos,
+/// σ = 1 px), measures it against the truth and saves the novel views and textures
+/// under `target/fit-artifacts/`; also checks what every fit must give.
+fn fit_subject(t: &Template, face: &[usize], identity: usize, scheme: &str) -> Measured {
+    let spec = SubjectSpec {
+        identity,
+        scheme: scheme.into(),
+        width: 800,
+        height: 600,
+        texture_size: 512,
+        ..SubjectSpec::default()
+    };
+    let subject = synth::generate(&spec).unwrap();
+    // As a camera would save them: 8-bit sRGB.
+    let photos: Vec<SrgbImage> = subject
+        .views
+        .iter()
+        .map(|v| SrgbImage::from_linear(&v.photo, BitDepth::Eight))
+        .collect();
+    let views: Vec<FitView> = subject
+        .views
+        .iter()
+        .zip(&photos)
+        .map(|(v, photo)| FitView {
+            view: v.view,
+            photo,
+            landmarks: &v.landmarks,
+            focal_px: Some(v.camera.focal_px),
+            yaw_hint_deg: None,
+        })
+        .collect();
+    let mut stages = Vec::new();
+    let fitted = fit::fit(scheme, &views, &options(), |stage, fraction| {
+        stages.push((stage, fraction));
+        true
+    })
+    .unwrap()
+    .expect("not cancelled");
+    assert_eq!(
+        stages.iter().map(|s| s.0).collect::<Vec<_>>(),
+        Stage::ALL.to_vec(),
+        "one progress event per stage, in order"
+    );
+
+    // 3D landmarks.
+    let truth: Vec<Point3<f64>> = subject.landmarks_3d.iter().map(|(_, p)| *p).collect();
+    let (landmark_mm, _) = aligned_rms_mm(&fitted.reconstruction.points, &truth);
+    // Surface over the face.
+    let fitted_face: Vec<Point3<f64>> = face
+        .iter()
+        .map(|&p| fitted.deformation.positions[p])
+        .collect();
+    let true_face: Vec<Point3<f64>> = face.iter().map(|&p| subject.positions[p]).collect();
+    let s = Similarity::fit(&fitted_face, &true_face).unwrap();
+    let mut err: Vec<f64> = fitted_face
+        .iter()
+        .zip(&true_face)
+        .map(|(p, q)| (s.apply(p) - q).norm() * 1e3)
+        .collect();
+    err.sort_by(f64::total_cmp);
+    let surface_mean_mm = err.iter().sum::<f64>() / err.len() as f64;
+    let surface_p90_mm = err[err.len() * 9 / 10];
+    // A novel view (yaw 20°, pitch 15°) of the fitted head with its fused texture,
+    // against the true head with the true texture (as photographed).
+    let camera = Camera::orbit(20.0, 15.0, 0.6, 950.0, [400.0, 300.0]);
+    let exposed = facefit_core::photo::LinearRgb {
+        width: subject.texture.width,
+        height: subject.texture.height,
+        pixels: subject
+            .texture
+            .pixels
+            .iter()
+            .map(|p| p.map(|c| c * synth::EXPOSURE))
+            .collect(),
+    };
+    let (want, seen) = render_skin(t, &subject.positions, &exposed, &camera, (800, 600));
+    let moved: Vec<Point3<f64>> = fitted
+        .deformation
+        .positions
+        .iter()
+        .map(|p| s.apply(p))
+        .collect();
+    let (got, seen_fit) = render_skin(t, &moved, &fitted.texture.texture, &camera, (800, 600));
+    let both = |i: usize| seen[i] && seen_fit[i];
+    let (mut sum, mut n) = (0.0f64, 0usize);
+    for i in (0..want.len()).filter(|&i| both(i)) {
+        for c in 0..3 {
+            sum += f64::from(want[i][c] - got[i][c]).powi(2);
+        }
+        n += 3;
+    }
+    let novel_psnr_db = 10.0 * (n as f64 / sum).log10();
+    let dir =
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target/fit-artifacts");
+    std::fs::create_dir_all(&dir).unwrap();
+    for (name, px) in [("truth", &want), ("fitted", &got)] {
+        let img = facefit_core::photo::LinearRgb {
+            width: 800,
+            height: 600,
+            pixels: px.clone(),
+        };
+        std::fs::write(
+            dir.join(format!("{scheme}-{identity}-novel-{name}.png")),
+            facefit_core::photo::encode_png(&img),
+        )
+        .unwrap();
+    }
+    std::fs::write(
+        dir.join(format!("{scheme}-{identity}-texture.png")),
+        facefit_core::photo::encode_png(&fitted.texture.texture),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join(format!("{scheme}-{identity}-truth-texture.png")),
+        facefit_core::photo::encode_png(&exposed),
+    )
+    .unwrap();
+    eprintln!(
+        "{scheme}, identity {identity}: landmarks {landmark_mm:.2} mm RMS, face surface mean \
+         {surface_mean_mm:.2} mm (p90 {surface_p90_mm:.2}), novel view {novel_psnr_db:.2} dB, \
+         stages {:?}",
+        fitted.timings
+    );
+    // The GLB carries the texture, the six expressions and the transferred shapes.
+    let png = facefit_core::photo::encode_png(&fitted.texture.texture);
+    let glb = fitted
+        .glb(
+            facefit_core::gltf::TextureImage {
+                mime_type: "image/png",
+                bytes: &png,
+            },
+            true,
+        )
+        .unwrap();
+    assert!(glb.len() > png.len());
+    assert_eq!(fitted.head.mesh.morph_targets.len(), 6 + 53);
+    Measured {
+        landmark_mm,
+        surface_mean_mm,
+        surface_p90_mm,
+        novel_psnr_db,
+    }
+}
+
+/// The face region's positions of the template (what the surface error is taken over).
+fn face(t: &Template) -> Vec<usize> {
+    (0..t.mesh.positions.len())
+        .filter(|&p| t.regions[p] != Region::Rest)
+        .collect()
+}
+
+/// The issue's targets for one fit.
+fn assert_targets(m: &Measured) {
+    assert!(m.landmark_mm < 1.5, "{}", m.landmark_mm);
+    assert!(m.surface_mean_mm < 2.0, "{}", m.surface_mean_mm);
+    // Without the texture's outline and parts margins these fits reached about 24 dB
+    // (ibug68) and 30 dB (facefit48): where the fitted surface is off by millimetres
+    // (the neck, the crown, the eyelid and lip margins) texels took the background's,
+    // the eyeballs' and the teeth's colours.
+    assert!(m.novel_psnr_db >= 28.0, "{}", m.novel_psnr_db);
+}
+
 #[test]
 fn fitting_generated_subjects_recovers_shape_and_texture() {
     let (t, _) = facefit_core::deform::default_prepared().unwrap();
-    let face: Vec<usize> = (0..t.mesh.positions.len())
-        .filter(|&p| t.regions[p] != Region::Rest)
-        .collect();
+    let face = face(t);
     for (identity, scheme) in [(0, "ibug68"), (3, "facefit48")] {
-        let spec = SubjectSpec {
-            identity,
-            scheme: scheme.into(),
-            width: 800,
-            height: 600,
-            texture_size: 512,
-            ..SubjectSpec::default()
-        };
-        let subject = synth::generate(&spec).unwrap();
-        // As a camera would save them: 8-bit sRGB.
-        let photos: Vec<SrgbImage> = subject
-            .views
-            .iter()
-            .map(|v| SrgbImage::from_linear(&v.photo, BitDepth::Eight))
-            .collect();
-        let views: Vec<FitView> = subject
-            .views
-            .iter()
-            .zip(&photos)
-            .map(|(v, photo)| FitView {
-                view: v.view,
-                photo,
-                landmarks: &v.landmarks,
-                focal_px: Some(v.camera.focal_px),
-                yaw_hint_deg: None,
-            })
-            .collect();
-        let mut stages = Vec::new();
-        let fitted = fit::fit(scheme, &views, &options(), |stage, fraction| {
-            stages.push((stage, fraction));
-            true
-        })
-        .unwrap()
-        .expect("not cancelled");
-        assert_eq!(
-            stages.iter().map(|s| s.0).collect::<Vec<_>>(),
-            Stage::ALL.to_vec(),
-            "one progress event per stage, in order"
-        );
+        assert_targets(&fit_subject(t, &face, identity, scheme));
+    }
+}
 
-        // 3D landmarks.
-        let truth: Vec<Point3<f64>> = subject.landmarks_3d.iter().map(|(_, p)| *p).collect();
-        let (landmark_mm, _) = aligned_rms_mm(&fitted.reconstruction.points, &truth);
-        // Surface over the face.
-        let fitted_face: Vec<Point3<f64>> = face
-            .iter()
-            .map(|&p| fitted.deformation.positions[p])
-            .collect();
-        let true_face: Vec<Point3<f64>> = face.iter().map(|&p| subject.positions[p]).collect();
-        let s = Similarity::fit(&fitted_face, &true_face).unwrap();
-        let mut err: Vec<f64> = fitted_face
-            .iter()
-            .zip(&true_face)
-            .map(|(p, q)| (s.apply(p) - q).norm() * 1e3)
-            .collect();
-        err.sort_by(f64::total_cmp);
-        let surface_mean = err.iter().sum::<f64>() / err.len() as f64;
-        let surface_p90 = err[err.len() * 9 / 10];
-        // A novel view (yaw 20°, pitch 15°) of the fitted head with its fused texture,
-        // against the true head with the true texture (as photographed).
-        let camera = Camera::orbit(20.0, 15.0, 0.6, 950.0, [400.0, 300.0]);
-        let exposed = facefit_core::photo::LinearRgb {
-            width: subject.texture.width,
-            height: subject.texture.height,
-            pixels: subject
-                .texture
-                .pixels
-                .iter()
-                .map(|p| p.map(|c| c * synth::EXPOSURE))
-                .collect(),
-        };
-        let (want, seen) = render_skin(t, &subject.positions, &exposed, &camera, (800, 600));
-        let moved: Vec<Point3<f64>> = fitted
-            .deformation
-            .positions
-            .iter()
-            .map(|p| s.apply(p))
-            .collect();
-        let (got, seen_fit) = render_skin(t, &moved, &fitted.texture.texture, &camera, (800, 600));
-        let both = |i: usize| seen[i] && seen_fit[i];
-        let (mut sum, mut n) = (0.0f64, 0usize);
-        for i in (0..want.len()).filter(|&i| both(i)) {
-            for c in 0..3 {
-                sum += f64::from(want[i][c] - got[i][c]).powi(2);
-            }
-            n += 3;
+/// The accuracy table of the closing note: six identities, both schemes (a minute in
+/// a release build, so not part of the test run:
+/// `cargo test --release -p facefit-core --test fit -- --ignored --nocapture`).
+#[test]
+#[ignore = "the accuracy table: 12 fits, run on demand"]
+fn accuracy_table() {
+    let (t, _) = facefit_core::deform::default_prepared().unwrap();
+    let face = face(t);
+    let mut rows = Vec::new();
+    for scheme in ["facefit48", "ibug68"] {
+        for identity in 0..6 {
+            let m = fit_subject(t, &face, identity, scheme);
+            rows.push((scheme, identity, m));
         }
-        let psnr = 10.0 * (n as f64 / sum).log10();
-        let dir =
-            std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target/fit-artifacts");
-        std::fs::create_dir_all(&dir).unwrap();
-        for (name, px) in [("truth", &want), ("fitted", &got)] {
-            let img = facefit_core::photo::LinearRgb {
-                width: 800,
-                height: 600,
-                pixels: px.clone(),
-            };
-            std::fs::write(
-                dir.join(format!("{scheme}-{identity}-novel-{name}.png")),
-                facefit_core::photo::encode_png(&img),
-            )
-            .unwrap();
-        }
-        std::fs::write(
-            dir.join(format!("{scheme}-{identity}-texture.png")),
-            facefit_core::photo::encode_png(&fitted.texture.texture),
-        )
-        .unwrap();
-        std::fs::write(
-            dir.join(format!("{scheme}-{identity}-truth-texture.png")),
-            facefit_core::photo::encode_png(&exposed),
-        )
-        .unwrap();
-        eprintln!(
-            "{scheme}, identity {identity}: landmarks {landmark_mm:.2} mm RMS, face surface mean \
-             {surface_mean:.2} mm (p90 {surface_p90:.2}), novel view {psnr:.2} dB, stages {:?}",
-            fitted.timings
+    }
+    println!(
+        "| scheme | identity | landmarks (mm RMS) | face surface mean (mm) | p90 (mm) | novel view (dB) |"
+    );
+    println!("|---|---|---|---|---|---|");
+    for (scheme, identity, m) in &rows {
+        println!(
+            "| {scheme} | {identity} | {:.2} | {:.2} | {:.2} | {:.2} |",
+            m.landmark_mm, m.surface_mean_mm, m.surface_p90_mm, m.novel_psnr_db
         );
-        assert!(landmark_mm < 1.5, "{landmark_mm}");
-        assert!(surface_mean < 2.0, "{surface_mean}");
-        // The issue's target. Without the texture's outline and parts margins this fit
-        // reached about 24 dB: where the fitted surface is off by millimetres (the neck,
-        // the crown, the eyelid and lip margins) texels took the background's, the
-        // eyeballs' and the teeth's colours.
-        assert!(psnr >= 28.0, "{psnr}");
-        // The GLB carries the texture, the six expressions and the transferred shapes.
-        let png = facefit_core::photo::encode_png(&fitted.texture.texture);
-        let glb = fitted
-            .glb(
-                facefit_core::gltf::TextureImage {
-                    mime_type: "image/png",
-                    bytes: &png,
-                },
-                true,
-            )
-            .unwrap();
-        assert!(glb.len() > png.len());
-        assert_eq!(fitted.head.mesh.morph_targets.len(), 6 + 53);
+    }
+    for (_, _, m) in &rows {
+        assert_targets(m);
     }
 }
