@@ -272,3 +272,59 @@ fn accuracy_table() {
         assert_targets(m);
     }
 }
+
+/// Annotators put the inner lip points of a closed mouth on one pixel (ibug68: 61 = 67,
+/// 62 = 66, 63 = 65); the fit takes them as they are. (On this subject the solved points
+/// 63 and 65 landed 0.1 mm apart, which the deformation used to refuse as a fold.)
+#[test]
+fn closed_mouth_annotations_fit() {
+    let spec = SubjectSpec {
+        identity: 5,
+        scheme: "ibug68".into(),
+        width: 800,
+        height: 600,
+        texture_size: 512,
+        ..SubjectSpec::default()
+    };
+    let mut subject = synth::generate(&spec).unwrap();
+    let mut closed = 0;
+    for v in &mut subject.views {
+        let at = |name: &str, l: &[(String, nalgebra::Point2<f64>)]| {
+            l.iter().find(|(n, _)| n == name).map(|(_, p)| *p)
+        };
+        for (upper, lower) in [("61", "67"), ("62", "66"), ("63", "65")] {
+            if let (Some(u), Some(_)) = (at(upper, &v.landmarks), at(lower, &v.landmarks)) {
+                for (n, p) in &mut v.landmarks {
+                    if n == lower {
+                        *p = u;
+                        closed += 1;
+                    }
+                }
+            }
+        }
+    }
+    assert!(closed >= 9, "{closed}");
+    let photos: Vec<SrgbImage> = subject
+        .views
+        .iter()
+        .map(|v| SrgbImage::from_linear(&v.photo, BitDepth::Eight))
+        .collect();
+    let views: Vec<FitView> = subject
+        .views
+        .iter()
+        .zip(&photos)
+        .map(|(v, photo)| FitView {
+            view: v.view,
+            photo,
+            landmarks: &v.landmarks,
+            focal_px: Some(v.camera.focal_px),
+            yaw_hint_deg: None,
+        })
+        .collect();
+    let fitted = fit::fit("ibug68", &views, &options(), |_, _| true)
+        .unwrap()
+        .expect("not cancelled");
+    let truth: Vec<Point3<f64>> = subject.landmarks_3d.iter().map(|(_, p)| *p).collect();
+    let (landmark_mm, _) = aligned_rms_mm(&fitted.reconstruction.points, &truth);
+    assert!(landmark_mm < 1.5, "{landmark_mm}");
+}
