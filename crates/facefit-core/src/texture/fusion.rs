@@ -287,6 +287,10 @@ impl TexelSums {
     }
 }
 
+/// One chunk of rows of the pass that finds the shares: its first row, its seen flags
+/// and each view's feather codes (share codes once done).
+type SharesJob<'s> = (usize, &'s mut [bool], Vec<&'s mut [u16]>);
+
 /// Splits `data` (`per` entries per island texel) into consecutive pieces of `rows`
 /// texture rows each: `(first row, piece)`.
 fn split_rows<'s, T>(
@@ -688,7 +692,6 @@ impl<'a> Fusion<'a> {
         // Per view: valid texels and feathers.
         let (certainty, stats) = self.visibility()?;
         let feathers = self.feathers(&certainty);
-        let weight_of = |j: usize, k: usize| weight(certainty[j * k_views + k], feathers[k][j]);
         let summary: Vec<(usize, f64)> = stats
             .iter()
             .map(|s| {
@@ -701,18 +704,35 @@ impl<'a> Fusion<'a> {
             })
             .collect();
 
-        // Per texel, all views at once: summed weight, dominant view, blend shares and
-        // the overlaps for the gains. Chunks of rows in parallel, their sums reduced in
-        // row order.
-        let mut weight_sum = vec![0.0f32; self.map.len()];
+        // Per texel, all views at once: whether it is seen, its dominant view, each view's
+        // share of its summed weight (the blend needs only that: the share replaces the
+        // feather in each view's buffer, still 0 exactly where the view is not valid, so
+        // the certainties can go before the blend's buffers come) and the overlaps for
+        // the gains. Chunks of rows in parallel, their sums reduced in row order.
+        let mut shares = feathers;
+        let mut seen = vec![false; self.map.len()];
         let mut dominant: Vec<Option<u8>> = vec![None; len];
         let gain_compensation = self.config.gain_compensation;
         // The overlaps for the gains are taken on a lattice of at most 512² texels.
         let lattice = (n / GAIN_LATTICE).max(1);
-        let partial: Vec<TexelSums> = split_rows(&self.map, &mut weight_sum, CHUNK_ROWS, 1)
+        let mut view_pieces: Vec<_> = shares
+            .iter_mut()
+            .map(|s| split_rows(&self.map, s, CHUNK_ROWS, 1).into_iter())
+            .collect();
+        let jobs: Vec<SharesJob<'_>> = split_rows(&self.map, &mut seen, CHUNK_ROWS, 1)
+            .into_iter()
+            .map(|(y0, seen)| {
+                let views = view_pieces
+                    .iter_mut()
+                    .filter_map(|pieces| pieces.next().map(|(_, piece)| piece))
+                    .collect();
+                (y0, seen, views)
+            })
+            .collect();
+        let partial: Vec<TexelSums> = jobs
             .into_par_iter()
             .zip(dominant.par_chunks_mut(n * CHUNK_ROWS))
-            .map(|((y0, weight_sum), dominant)| {
+            .map(|((y0, seen, mut codes), dominant)| {
                 let base = self.map.row_start[y0] as usize;
                 let mut sums = TexelSums::new(k_views, gain_compensation);
                 let mut samples: Vec<(usize, f32, [f32; 3])> = Vec::with_capacity(k_views);
@@ -720,34 +740,42 @@ impl<'a> Fusion<'a> {
                     let lattice_row = gain_compensation && y % lattice == 0;
                     for j in self.map.row(y) {
                         samples.clear();
+                        let local = j - base;
                         let x = usize::from(self.map.col[j]);
                         let on_lattice = lattice_row && x % lattice == 0;
                         let mut texel = None;
                         for (k, geo) in self.views.iter().enumerate() {
-                            let f = feathers[k][j];
+                            let f = codes[k][local];
                             if f == 0 {
                                 continue;
                             }
                             let colour = if on_lattice {
                                 let (p, nrm) = *texel.get_or_insert_with(|| self.texel(y, j));
-                                match geo.look(p, nrm) {
-                                    Some(look) => geo.sample(look.pixel),
-                                    None => continue,
-                                }
+                                // Unreachable: the same test passed in the visibility pass.
+                                let Some(look) = geo.look(p, nrm) else {
+                                    codes[k][local] = quantise_share(0.0);
+                                    continue;
+                                };
+                                geo.sample(look.pixel)
                             } else {
                                 [0.0; 3]
                             };
-                            samples.push((k, weight_of(j, k), colour));
+                            samples.push((k, weight(certainty[j * k_views + k], f), colour));
                         }
                         let total: f32 = samples.iter().map(|s| s.1).sum();
-                        weight_sum[j - base] = total;
                         if total < HOLE_WEIGHT {
+                            for s in &samples {
+                                codes[s.0][local] = quantise_share(0.0);
+                            }
                             continue;
                         }
+                        seen[local] = true;
                         sums.seen_texels += 1;
                         let mut best = 0;
                         for (b, s) in samples.iter().enumerate() {
-                            sums.share[s.0] += f64::from(s.1 / total);
+                            let share = s.1 / total;
+                            sums.share[s.0] += f64::from(share);
+                            codes[s.0][local] = quantise_share(share);
                             if s.1 > samples[best].1 {
                                 best = b;
                             }
@@ -768,6 +796,7 @@ impl<'a> Fusion<'a> {
                 sums
             })
             .collect();
+        drop(certainty);
         let mut share = vec![0.0f64; k_views];
         let mut dominant_texels = vec![0usize; k_views];
         let mut overlaps = gain::Overlaps::new(k_views);
@@ -791,24 +820,6 @@ impl<'a> Fusion<'a> {
         } else {
             vec![[1.0; 3]; k_views]
         };
-
-        // The blend needs of the weights only each view's share of the texel's summed
-        // weight: it replaces the feather in each view's buffer (still 0 exactly where
-        // the view is not valid), and the certainties and sums go before the blend's
-        // buffers come.
-        let seen: Vec<bool> = weight_sum.iter().map(|&w| w >= HOLE_WEIGHT).collect();
-        let mut shares = feathers;
-        for (k, share) in shares.iter_mut().enumerate() {
-            share.par_iter_mut().enumerate().for_each(|(j, f)| {
-                if *f != 0 {
-                    let ws = weight_sum[j];
-                    let w = weight(certainty[j * k_views + k], *f);
-                    *f = quantise_share(if ws >= HOLE_WEIGHT { w / ws } else { 0.0 });
-                }
-            });
-        }
-        drop(certainty);
-        drop(weight_sum);
 
         // Multiband blend, one view at a time (each view's texels in parallel).
         let mut blend = Blend::new(self.grid, self.map.len(), self.config.bands());
