@@ -10,7 +10,7 @@ use facefit_core::multiview::Similarity;
 use facefit_core::photo::{BitDepth, SrgbImage};
 use facefit_core::raster::{Raster, rasterize, sample_bilinear};
 use facefit_core::regions::Region;
-use facefit_core::synth::{self, SubjectSpec};
+use facefit_core::synth::{self, Subject, SubjectSpec};
 use facefit_core::template::Template;
 use facefit_core::texture::{TextureConfig, skin_triangles};
 use nalgebra::Point3;
@@ -72,29 +72,35 @@ struct Measured {
     novel_psnr_db: f64,
 }
 
-/// Fits the generated subject of `identity` with landmarks of `scheme` (800×600 photos,
-/// σ = 1 px), measures it against the truth and saves the novel views and textures
-/// under `target/fit-artifacts/`; also checks what every fit must give.
-fn fit_subject(t: &Template, face: &[usize], identity: usize, scheme: &str) -> Measured {
-    let spec = SubjectSpec {
+/// The generated subject of `identity` with landmarks of `scheme`: 800×600 photos,
+/// σ = 1 px, a 512² skin texture.
+fn generated(identity: usize, scheme: &str) -> Subject {
+    synth::generate(&SubjectSpec {
         identity,
         scheme: scheme.into(),
         width: 800,
         height: 600,
         texture_size: 512,
         ..SubjectSpec::default()
-    };
-    let subject = synth::generate(&spec).unwrap();
-    // As a camera would save them: 8-bit sRGB.
-    let photos: Vec<SrgbImage> = subject
+    })
+    .unwrap()
+}
+
+/// The subject's photos as a camera would save them: 8-bit sRGB.
+fn photos_of(subject: &Subject) -> Vec<SrgbImage> {
+    subject
         .views
         .iter()
         .map(|v| SrgbImage::from_linear(&v.photo, BitDepth::Eight))
-        .collect();
-    let views: Vec<FitView> = subject
+        .collect()
+}
+
+/// The fit's views of `subject`, with its `photos`.
+fn fit_views<'a>(subject: &'a Subject, photos: &'a [SrgbImage]) -> Vec<FitView<'a>> {
+    subject
         .views
         .iter()
-        .zip(&photos)
+        .zip(photos)
         .map(|(v, photo)| FitView {
             view: v.view,
             photo,
@@ -102,7 +108,16 @@ fn fit_subject(t: &Template, face: &[usize], identity: usize, scheme: &str) -> M
             focal_px: Some(v.camera.focal_px),
             yaw_hint_deg: None,
         })
-        .collect();
+        .collect()
+}
+
+/// Fits the generated subject of `identity` with landmarks of `scheme`, measures it
+/// against the truth and saves the novel views and textures under
+/// `target/fit-artifacts/`; also checks what every fit must give.
+fn fit_subject(t: &Template, face: &[usize], identity: usize, scheme: &str) -> Measured {
+    let subject = generated(identity, scheme);
+    let photos = photos_of(&subject);
+    let views = fit_views(&subject, &photos);
     let mut stages = Vec::new();
     let fitted = fit::fit(scheme, &views, &options(), |stage, fraction| {
         stages.push((stage, fraction));
@@ -234,21 +249,9 @@ fn assert_targets(m: &Measured) {
     assert!(m.novel_psnr_db >= 28.0, "{}", m.novel_psnr_db);
 }
 
+/// Six identities, both schemes; `--nocapture` prints the table of the closing note.
 #[test]
 fn fitting_generated_subjects_recovers_shape_and_texture() {
-    let (t, _) = facefit_core::deform::default_prepared().unwrap();
-    let face = face(t);
-    for (identity, scheme) in [(0, "ibug68"), (3, "facefit48")] {
-        assert_targets(&fit_subject(t, &face, identity, scheme));
-    }
-}
-
-/// The accuracy table of the closing note: six identities, both schemes (a minute in
-/// a release build, so not part of the test run:
-/// `cargo test --release -p facefit-core --test fit -- --ignored --nocapture`).
-#[test]
-#[ignore = "the accuracy table: 12 fits, run on demand"]
-fn accuracy_table() {
     let (t, _) = facefit_core::deform::default_prepared().unwrap();
     let face = face(t);
     let mut rows = Vec::new();
@@ -278,15 +281,7 @@ fn accuracy_table() {
 /// 63 and 65 landed 0.1 mm apart, which the deformation used to refuse as a fold.)
 #[test]
 fn closed_mouth_annotations_fit() {
-    let spec = SubjectSpec {
-        identity: 5,
-        scheme: "ibug68".into(),
-        width: 800,
-        height: 600,
-        texture_size: 512,
-        ..SubjectSpec::default()
-    };
-    let mut subject = synth::generate(&spec).unwrap();
+    let mut subject = generated(5, "ibug68");
     let mut closed = 0;
     for v in &mut subject.views {
         let at = |name: &str, l: &[(String, nalgebra::Point2<f64>)]| {
@@ -304,23 +299,8 @@ fn closed_mouth_annotations_fit() {
         }
     }
     assert!(closed >= 9, "{closed}");
-    let photos: Vec<SrgbImage> = subject
-        .views
-        .iter()
-        .map(|v| SrgbImage::from_linear(&v.photo, BitDepth::Eight))
-        .collect();
-    let views: Vec<FitView> = subject
-        .views
-        .iter()
-        .zip(&photos)
-        .map(|(v, photo)| FitView {
-            view: v.view,
-            photo,
-            landmarks: &v.landmarks,
-            focal_px: Some(v.camera.focal_px),
-            yaw_hint_deg: None,
-        })
-        .collect();
+    let photos = photos_of(&subject);
+    let views = fit_views(&subject, &photos);
     let fitted = fit::fit("ibug68", &views, &options(), |_, _| true)
         .unwrap()
         .expect("not cancelled");
