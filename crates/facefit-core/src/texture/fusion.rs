@@ -468,7 +468,6 @@ impl<'a> Fusion<'a> {
                 _ => Shows::Part,
             })
             .collect();
-        let mut distrusted = vec![false; shows.len()];
         let mut scratch = Vec::new();
         for (margin, edge) in [(outline, Shows::Nothing), (parts, Shows::Part)] {
             if margin <= 0.0 {
@@ -480,17 +479,12 @@ impl<'a> Fusion<'a> {
                 .collect();
             let reach = margin.ceil() as usize + 1;
             grid::chamfer_in_place(grid, &mut distance, reach, &mut scratch);
-            for (out, d) in distrusted.iter_mut().zip(&distance) {
-                *out |= *d < margin;
+            // The map covers the z-buffer's rectangle, pixel for pixel.
+            for (limit, d) in visibility.limit.iter_mut().zip(&distance) {
+                if *d < margin {
+                    *limit = 0.0;
+                }
             }
-        }
-        for (limit, _) in visibility
-            .limit
-            .iter_mut()
-            .zip(&distrusted)
-            .filter(|(_, d)| **d)
-        {
-            *limit = 0.0;
         }
         if outline > 0.0 {
             visibility.outside_visible = false;
