@@ -304,23 +304,23 @@ pub struct DepthRaster {
 }
 
 impl DepthRaster {
+    /// Index of image pixel `(x, y)` in the stored rectangle, if it lies there.
+    fn index(&self, x: u32, y: u32) -> Option<usize> {
+        let inside = x >= self.x0 && y >= self.y0 && x < self.x0 + self.w && y < self.y0 + self.h;
+        inside.then(|| (y - self.y0) as usize * self.w as usize + (x - self.x0) as usize)
+    }
+
     /// Depth of image pixel `(x, y)` (infinite outside the stored rectangle).
     pub fn depth_at(&self, x: u32, y: u32) -> f32 {
-        if x < self.x0 || y < self.y0 || x >= self.x0 + self.w || y >= self.y0 + self.h {
-            return f32::INFINITY;
-        }
-        let i = (y - self.y0) as usize * self.w as usize + (x - self.x0) as usize;
-        self.depth[i]
+        self.index(x, y).map_or(f32::INFINITY, |i| self.depth[i])
     }
 
     /// Front triangle at image pixel `(x, y)` ([`Raster::EMPTY`] outside the stored
     /// rectangle, or if the triangles were not kept).
     pub fn triangle_at(&self, x: u32, y: u32) -> u32 {
-        if x < self.x0 || y < self.y0 || x >= self.x0 + self.w || y >= self.y0 + self.h {
-            return Raster::EMPTY;
-        }
-        let i = (y - self.y0) as usize * self.w as usize + (x - self.x0) as usize;
-        self.triangle.get(i).copied().unwrap_or(Raster::EMPTY)
+        self.index(x, y)
+            .and_then(|i| self.triangle.get(i).copied())
+            .unwrap_or(Raster::EMPTY)
     }
 
     /// Per pixel of the stored rectangle, the largest depth at which a point falling in
