@@ -202,10 +202,12 @@ impl SrgbImage {
         }
     }
 
-    fn bilinear_in<C: Copy + Into<usize>>(
+    /// [`SrgbImage::bilinear`] on `codes`, decoded through `table` (one entry per code,
+    /// so a code never indexes past it).
+    fn bilinear_in<C: Copy + Into<usize>, const N: usize>(
         &self,
         codes: &[C],
-        table: &[f32],
+        table: &[f32; N],
         x: [f32; 2],
     ) -> [f32; 3] {
         let (w, h) = (self.width as usize, self.height as usize);
@@ -214,7 +216,10 @@ impl SrgbImage {
         let (x0, y0) = (fx as usize, fy as usize); // non-negative: the casts floor
         let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
         let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
-        let px = |x: usize, y: usize| decode_pixel(codes, table, y * w + x);
+        let px = |x: usize, y: usize| {
+            let p = &codes[3 * (y * w + x)..][..3];
+            [table[p[0].into()], table[p[1].into()], table[p[2].into()]]
+        };
         let (a, b, c, d) = (px(x0, y0), px(x1, y0), px(x0, y1), px(x1, y1));
         std::array::from_fn(|k| {
             let top = a[k] + (b[k] - a[k]) * tx;
@@ -411,12 +416,13 @@ fn srgb8_table() -> &'static [f32; 256] {
 }
 
 /// Linear light of every 16-bit sRGB code (256 KiB, built on first use).
-fn srgb16_table() -> &'static [f32] {
-    static TABLE: OnceLock<Vec<f32>> = OnceLock::new();
+fn srgb16_table() -> &'static [f32; 65536] {
+    static TABLE: OnceLock<Box<[f32; 65536]>> = OnceLock::new();
     TABLE.get_or_init(|| {
-        (0..=u16::MAX)
+        let table: Box<[f32]> = (0..=u16::MAX)
             .map(|i| srgb_to_linear_f64(f64::from(i) / 65535.0) as f32)
-            .collect()
+            .collect();
+        table.try_into().expect("one entry per 16-bit code")
     })
 }
 

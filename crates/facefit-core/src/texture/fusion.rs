@@ -137,6 +137,10 @@ impl TexelPlane {
     }
 }
 
+/// The half-size feathers are stored in groups of this many views per texel, so the
+/// full-size pass interpolates a group's at once.
+const FEATHER_LANES: usize = 8;
+
 /// Rows of texels per parallel work item; fixed, so that sums over texels are reduced in
 /// the same order whatever the number of threads.
 const CHUNK_ROWS: usize = 8;
@@ -175,6 +179,7 @@ fn pow_beta(c: f32, beta: f32) -> f32 {
 }
 
 /// One view's camera and photo, as the per-texel tests see them (in `f32`).
+#[derive(Clone)]
 struct ViewGeometry<'a> {
     camera: Camera,
     image: &'a SrgbImage,
@@ -260,31 +265,12 @@ impl ViewGeometry<'_> {
     }
 }
 
-/// What the visibility pass found about one view over one chunk of rows (or all).
+/// What the full-size pass found about one view over one chunk of rows (or all).
 #[derive(Debug, Clone, Copy, Default)]
 struct ViewStats {
     valid_texels: usize,
     fp_sum: f64,
     fp_weight: f64,
-}
-
-/// What the texel pass sums over one chunk of rows.
-struct TexelSums {
-    share: Vec<f64>,
-    dominant_texels: Vec<usize>,
-    overlaps: Option<gain::Overlaps>,
-    seen_texels: usize,
-}
-
-impl TexelSums {
-    fn new(views: usize, gain_compensation: bool) -> TexelSums {
-        TexelSums {
-            share: vec![0.0; views],
-            dominant_texels: vec![0; views],
-            overlaps: gain_compensation.then(|| gain::Overlaps::new(views)),
-            seen_texels: 0,
-        }
-    }
 }
 
 /// One chunk of rows of the pass that finds the shares: its first row, its seen flags
@@ -491,15 +477,11 @@ impl<'a> Fusion<'a> {
         }
     }
 
-    /// Per island texel and view (`K` entries per texel), the quantised `c^β` of the
-    /// positional certainty (`c^β · 65535`, at least 1 where the view is valid; 0: not
-    /// valid), and each view's valid count and footprint sums.
-    fn visibility(&self) -> Result<(Vec<u16>, Vec<ViewStats>), TextureError> {
-        let k_views = self.views.len();
+    /// Per view: the visibility limits of its z-buffer (with the margins), at the
+    /// photo's resolution; shared by both resolutions of the fusion.
+    fn depth_maps(&self) -> Result<Vec<VisibilityMap>, TextureError> {
         let tolerance = DEPTH_TOLERANCE * self.surface.extent;
-        // Per view: the z-buffer as visibility limits, and the texel footprints.
-        let per_view = self
-            .views
+        self.views
             .par_iter()
             .map(|geo| {
                 let view = geo.raster_view();
@@ -518,15 +500,17 @@ impl<'a> Fusion<'a> {
                 if margins {
                     self.distrust_edges(&mut visibility, &depth, outline, parts);
                 }
-                Ok((visibility, self.footprints(&view)))
+                Ok(visibility)
             })
-            .collect::<Result<Vec<(VisibilityMap, Vec<f32>)>, TextureError>>()?;
-        // Per raster triangle and view: whether the triangle faces away from the camera
-        // everywhere. Over the triangle, n·(C − p) with n and p interpolated from the
-        // corners is Σᵢⱼ bᵢ bⱼ Nᵢ·(C − Pⱼ) (barycentrics b ≥ 0): not positive anywhere
-        // if no term is positive.
-        let back: Vec<bool> = self
-            .map
+            .collect()
+    }
+
+    /// Per raster triangle and view (`K` entries per triangle): whether the triangle
+    /// faces away from the camera everywhere. Over the triangle, n·(C − p) with n and p
+    /// interpolated from the corners is Σᵢⱼ bᵢ bⱼ Nᵢ·(C − Pⱼ) (barycentrics b ≥ 0): not
+    /// positive anywhere if no term is positive.
+    fn back_faces(&self) -> Vec<bool> {
+        self.map
             .raster
             .iter()
             .flat_map(|&(t, _)| {
@@ -540,12 +524,30 @@ impl<'a> Fusion<'a> {
                     })
                 })
             })
-            .collect();
+            .collect()
+    }
+
+    /// Where island texel `j` of row `y` (point `p`, normal `n`) is valid in view `k`:
+    /// its look, if it faces the camera closely enough, projects inside the photo and
+    /// passes the z-buffer test of `map`.
+    fn valid_look(&self, k: usize, p: [f32; 3], n: [f32; 3], map: &VisibilityMap) -> Option<Look> {
+        let geo = &self.views[k];
+        let look = geo.look(p, n)?;
+        let [rx, ry] = look.raster_pixel;
+        (look.certainty >= geo.min_certainty && map.is_visible(rx, ry, look.depth)).then_some(look)
+    }
+
+    /// Per island texel and view (`K` entries per texel), the quantised `c^β` of the
+    /// positional certainty (`c^β · 65535`, at least 1 where the view is valid; 0: not
+    /// valid), and each view's valid count.
+    fn visibility(&self, maps: &[VisibilityMap]) -> (Vec<u16>, Vec<usize>) {
+        let k_views = self.views.len();
+        let back = self.back_faces();
         let mut valid = vec![0u16; self.map.len() * k_views];
-        let partial: Vec<Vec<ViewStats>> = split_rows(&self.map, &mut valid, CHUNK_ROWS, k_views)
+        let partial: Vec<Vec<usize>> = split_rows(&self.map, &mut valid, CHUNK_ROWS, k_views)
             .into_par_iter()
             .map(|(y0, valid)| {
-                let mut stats = vec![ViewStats::default(); k_views];
+                let mut counts = vec![0usize; k_views];
                 let base = self.map.row_start[y0] as usize;
                 let y1 = (y0 + CHUNK_ROWS).min(self.map.size);
                 for y in y0..y1 {
@@ -553,43 +555,28 @@ impl<'a> Fusion<'a> {
                         let (p, n) = self.texel(y, j);
                         let flags = &mut valid[(j - base) * k_views..][..k_views];
                         let back = &back[self.map.triangle[j] as usize * k_views..][..k_views];
-                        for (k, geo) in self.views.iter().enumerate() {
+                        for k in 0..k_views {
                             if back[k] {
                                 continue;
                             }
-                            let Some(look) = geo.look(p, n) else {
-                                continue;
-                            };
-                            if look.certainty < geo.min_certainty {
-                                continue;
-                            }
-                            let (vis, footprint) = &per_view[k];
-                            let [rx, ry] = look.raster_pixel;
-                            if vis.is_visible(rx, ry, look.depth) {
-                                let cb = pow_beta(look.certainty.min(1.0), geo.beta);
-                                flags[k] = quantise(cb);
-                                let s = &mut stats[k];
-                                s.valid_texels += 1;
-                                let cb = f64::from(cb);
-                                let t = self.map.atlas_triangle(j) as usize;
-                                s.fp_sum += cb * f64::from(footprint[t]);
-                                s.fp_weight += cb;
+                            if let Some(look) = self.valid_look(k, p, n, &maps[k]) {
+                                let geo = &self.views[k];
+                                flags[k] = quantise(pow_beta(look.certainty.min(1.0), geo.beta));
+                                counts[k] += 1;
                             }
                         }
                     }
                 }
-                stats
+                counts
             })
             .collect();
-        let mut stats = vec![ViewStats::default(); k_views];
+        let mut counts = vec![0usize; k_views];
         for p in partial {
-            for (s, q) in stats.iter_mut().zip(p) {
-                s.valid_texels += q.valid_texels;
-                s.fp_sum += q.fp_sum;
-                s.fp_weight += q.fp_weight;
+            for (c, q) in counts.iter_mut().zip(p) {
+                *c += q;
             }
         }
-        Ok((valid, stats))
+        (valid, counts)
     }
 
     /// The quantised feather of every view (`F · 65535`, at least 1 where valid; 0: not
@@ -678,34 +665,83 @@ impl<'a> Fusion<'a> {
         feathers
     }
 
+    /// The same fusion at half the texture size (half the feather width in texels, one
+    /// band fewer), on the same surface, views and cameras.
+    fn half(&self) -> Result<Fusion<'a>, TextureError> {
+        let config = TextureConfig {
+            size: self.config.size / 2,
+            feather_texels: self.config.feather_texels / 2.0,
+            bands: Some(self.config.bands().saturating_sub(1).max(1)),
+            ..self.config
+        };
+        let map = atlas::rasterize_atlas(&self.atlas, config.size)?;
+        let n = config.size as usize;
+        let surface = Surface::new(self.positions, &self.atlas);
+        let planes = map
+            .raster
+            .iter()
+            .map(|&(t, q)| surface.plane(t, q))
+            .collect();
+        Ok(Fusion {
+            atlas: self.atlas.clone(),
+            map,
+            grid: Grid {
+                width: n,
+                height: n,
+                wrap_x: self.grid.wrap_x,
+            },
+            surface,
+            planes,
+            views: self.views.clone(),
+            names: self.names.clone(),
+            occluders: Vec::new(), // the z-buffers are the full fusion's
+            textured: Vec::new(),
+            positions: self.positions,
+            config,
+        })
+    }
+
+    /// The fusion in two resolutions. The multiband blend runs on a texture of half the
+    /// size ([`Fusion::coarse`]); the full-size texture is the plain weighted blend of the
+    /// photos at full resolution plus the half-size blend's difference to its own plain
+    /// blend, upsampled ([`Fusion::fine`]).
     pub(super) fn run(self) -> Result<Fused, TextureError> {
+        let maps = self.depth_maps()?;
+        let coarse = self.half()?.coarse(&maps)?;
+        self.fine(&maps, coarse)
+    }
+
+    /// Steps 2–6 of the module documentation on this fusion's texture: valid texels,
+    /// feathers, gains, the multiband blend and its plain counterpart, and push-pull.
+    fn coarse(self, maps: &[VisibilityMap]) -> Result<Coarse, TextureError> {
         let k_views = self.views.len();
         let len = self.grid.len();
         let n = self.map.size;
 
-        // Per view: valid texels and feathers.
-        let (certainty, stats) = self.visibility()?;
+        let (certainty, valid_texels) = self.visibility(maps);
         let feathers = self.feathers(&certainty);
-        let summary: Vec<(usize, f64)> = stats
-            .iter()
-            .map(|s| {
-                let fp = if s.fp_weight > 0.0 {
-                    s.fp_sum / s.fp_weight
-                } else {
-                    0.0
-                };
-                (s.valid_texels, fp)
-            })
-            .collect();
+        // The feathers, dense and interleaved, for the full-size pass to interpolate.
+        let groups = k_views.div_ceil(FEATHER_LANES);
+        let mut dense = vec![[0u16; FEATHER_LANES]; len * groups];
+        dense
+            .par_chunks_mut(n * groups)
+            .enumerate()
+            .for_each(|(y, row)| {
+                for j in self.map.row(y) {
+                    let x = usize::from(self.map.col[j]);
+                    for (k, f) in feathers.iter().enumerate() {
+                        row[x * groups + k / FEATHER_LANES][k % FEATHER_LANES] = f[j];
+                    }
+                }
+            });
 
-        // Per texel, all views at once: whether it is seen, its dominant view, each view's
-        // share of its summed weight (the blend needs only that: the share replaces the
-        // feather in each view's buffer, still 0 exactly where the view is not valid, so
-        // the certainties can go before the blend's buffers come) and the overlaps for
-        // the gains. Chunks of rows in parallel, their sums reduced in row order.
+        // Per texel, all views at once: whether it is seen, each view's share of its
+        // summed weight (the blend needs only that: the share replaces the feather in
+        // each view's buffer, still 0 exactly where the view is not valid, so the
+        // certainties can go before the blend's buffers come) and the overlaps for the
+        // gains. Chunks of rows in parallel, their sums reduced in row order.
         let mut shares = feathers;
         let mut seen = vec![false; self.map.len()];
-        let mut dominant: Vec<Option<u8>> = vec![None; len];
         let gain_compensation = self.config.gain_compensation;
         // The overlaps for the gains are taken on a lattice of at most 512² texels.
         let lattice = (n / GAIN_LATTICE).max(1);
@@ -723,12 +759,12 @@ impl<'a> Fusion<'a> {
                 (y0, seen, views)
             })
             .collect();
-        let partial: Vec<TexelSums> = jobs
+        let partial: Vec<(usize, Option<gain::Overlaps>)> = jobs
             .into_par_iter()
-            .zip(dominant.par_chunks_mut(n * CHUNK_ROWS))
-            .map(|((y0, seen, mut codes), dominant)| {
+            .map(|(y0, seen, mut codes)| {
                 let base = self.map.row_start[y0] as usize;
-                let mut sums = TexelSums::new(k_views, gain_compensation);
+                let mut seen_texels = 0;
+                let mut overlaps = gain_compensation.then(|| gain::Overlaps::new(k_views));
                 let mut samples: Vec<(usize, f32, [f32; 3])> = Vec::with_capacity(k_views);
                 for y in y0..(y0 + CHUNK_ROWS).min(n) {
                     let lattice_row = gain_compensation && y % lattice == 0;
@@ -764,20 +800,11 @@ impl<'a> Fusion<'a> {
                             continue;
                         }
                         seen[local] = true;
-                        sums.seen_texels += 1;
-                        let mut best = 0;
-                        for (b, s) in samples.iter().enumerate() {
-                            let share = s.1 / total;
-                            sums.share[s.0] += f64::from(share);
-                            codes[s.0][local] = quantise_share(share);
-                            if s.1 > samples[best].1 {
-                                best = b;
-                            }
+                        seen_texels += 1;
+                        for s in &samples {
+                            codes[s.0][local] = quantise_share(s.1 / total);
                         }
-                        let k_best = samples[best].0;
-                        dominant[(y - y0) * n + x] = Some(k_best as u8); // k < MAX_VIEWS = 255
-                        sums.dominant_texels[k_best] += 1;
-                        if let (true, Some(overlaps)) = (on_lattice, &mut sums.overlaps) {
+                        if let (true, Some(overlaps)) = (on_lattice, &mut overlaps) {
                             for (a, sa) in samples.iter().enumerate() {
                                 for sb in &samples[a + 1..] {
                                     let w = f64::from(sa.1.min(sb.1));
@@ -787,45 +814,39 @@ impl<'a> Fusion<'a> {
                         }
                     }
                 }
-                sums
+                (seen_texels, overlaps)
             })
             .collect();
         drop(certainty);
-        let mut share = vec![0.0f64; k_views];
-        let mut dominant_texels = vec![0usize; k_views];
         let mut overlaps = gain::Overlaps::new(k_views);
         let mut seen_texels = 0usize;
-        for p in &partial {
-            seen_texels += p.seen_texels;
-            for k in 0..k_views {
-                share[k] += p.share[k];
-                dominant_texels[k] += p.dominant_texels[k];
-            }
-            if let Some(o) = &p.overlaps {
+        for (s, o) in &partial {
+            seen_texels += s;
+            if let Some(o) = o {
                 overlaps.merge(o);
             }
         }
         drop(partial);
-        if seen_texels == 0 {
-            return Err(TextureError::NothingSeen);
-        }
-        let gains = if self.config.gain_compensation {
+        let gains = if self.config.gain_compensation && seen_texels > 0 {
             overlaps.gains()
         } else {
             vec![[1.0; 3]; k_views]
         };
 
-        // Multiband blend, one view at a time (each view's texels in parallel).
+        // Multiband blend, one view at a time (each view's texels in parallel), and the
+        // plain weighted blend beside it.
         let mut blend = Blend::new(self.grid, self.map.len(), self.config.bands());
+        let mut plain = vec![[0.0f32; 3]; self.map.len()];
         for (k, geo) in self.views.iter().enumerate() {
-            if stats[k].valid_texels == 0 {
+            if valid_texels[k] == 0 {
                 continue;
             }
             let gain = gains[k];
             let share = &shares[k];
             split_rows(&self.map, &mut blend.view, CHUNK_ROWS, 1)
                 .into_par_iter()
-                .for_each(|(y0, cur)| {
+                .zip(split_rows(&self.map, &mut plain, CHUNK_ROWS, 1))
+                .for_each(|((y0, cur), (_, plain))| {
                     let base = self.map.row_start[y0] as usize;
                     for y in y0..(y0 + CHUNK_ROWS).min(n) {
                         for j in self.map.row(y) {
@@ -844,6 +865,10 @@ impl<'a> Fusion<'a> {
                                 None => ([0.0; 3], 0.0),
                             };
                             cur[j - base] = [colour[0], colour[1], colour[2], weight];
+                            let o = &mut plain[j - base];
+                            for c in 0..3 {
+                                o[c] += weight * colour[c];
+                            }
                         }
                     }
                 });
@@ -852,24 +877,185 @@ impl<'a> Fusion<'a> {
         drop(shares);
         let mut texture = blend.collapse(&self.map, &seen);
 
-        // Holes, background and gutter.
+        // The correction, multiband minus plain, and both filled by push-pull.
+        let mut correction = vec![[0.0f32; 3]; len];
         let mut known = vec![false; len];
+        for y in 0..n {
+            for j in self.map.row(y) {
+                if seen[j] {
+                    let i = self.map.index(y, j);
+                    known[i] = true;
+                    // The shares of a seen texel sum to 1 up to their quantisation.
+                    correction[i] = std::array::from_fn(|c| texture[i][c] - plain[j][c]);
+                }
+            }
+        }
+        drop((plain, seen));
+        grid::push_pull(self.grid, &mut correction, &known);
+        grid::push_pull(self.grid, &mut texture, &known);
+        Ok(Coarse {
+            grid: self.grid,
+            feathers: dense,
+            correction,
+            texture,
+            gains,
+        })
+    }
+
+    /// The full-size texture (steps 2, 3, 6 at full resolution): per texel the plain
+    /// blend `Σ w_k T_k / Σ w_k` of the valid views, with `w_k = c_k^β · F̂_k` where the
+    /// feather `F̂_k` is interpolated from the half-size fusion's, plus that fusion's
+    /// correction (multiband minus plain), interpolated; holes and everything outside the
+    /// islands take the half-size texture, interpolated; then the gutter is dilated.
+    ///
+    /// Why this is the multiband blend: its finest band is `Σ w_k (T_k − E G_k) / Σ w_k`
+    /// with `G_k` the view's next Gaussian level and `E` the expansion, so the blend is
+    /// `Σ w_k T_k / Σ w_k − Σ w_k E G_k / Σ w_k + E(coarser bands)`; the half-size fusion
+    /// gives the last two terms as its blend minus its own plain blend of the `G_k`
+    /// (with the shares interpolated in place of the full ones: the feathers make them
+    /// smooth over `d_f` texels). With one view everywhere the correction is 0 and the
+    /// texture is the view's.
+    fn fine(self, maps: &[VisibilityMap], coarse: Coarse) -> Result<Fused, TextureError> {
+        let k_views = self.views.len();
+        let len = self.grid.len();
+        let n = self.map.size;
+        let footprints: Vec<Vec<f32>> = self
+            .views
+            .par_iter()
+            .map(|geo| self.footprints(&geo.raster_view()))
+            .collect();
+        let gains = &coarse.gains;
+        let mut texture = vec![[0.0f32; 3]; len];
+        let mut dominant: Vec<Option<u8>> = vec![None; len];
+        let rows = n * CHUNK_ROWS;
+        let groups = k_views.div_ceil(FEATHER_LANES);
+        // The half-size grid's taps at each full-size texel centre, per column and row.
+        let col_taps = grid::Taps::upsampling(coarse.grid, n, true);
+        let row_taps = grid::Taps::upsampling(coarse.grid, n, false);
+        let partial: Vec<FineSums> = texture
+            .par_chunks_mut(rows)
+            .zip(dominant.par_chunks_mut(rows))
+            .enumerate()
+            .map(|(c, (texture, dominant))| {
+                let mut sums = FineSums::new(k_views);
+                let mut samples: Vec<(usize, f32, [f32; 3])> = Vec::with_capacity(k_views);
+                let y0 = c * CHUNK_ROWS;
+                for (dy, (row, dominant)) in texture
+                    .chunks_mut(n)
+                    .zip(dominant.chunks_mut(n))
+                    .enumerate()
+                {
+                    let y = y0 + dy;
+                    let mut island = self.map.row(y).peekable();
+                    for (x, out) in row.iter_mut().enumerate() {
+                        let taps = grid::Taps::from_axes(coarse.grid, row_taps[y], col_taps[x]);
+                        let j = match island.peek() {
+                            Some(&j) if usize::from(self.map.col[j]) == x => j,
+                            _ => {
+                                *out = taps.of(&coarse.texture);
+                                continue;
+                            }
+                        };
+                        island.next();
+                        let mut texel = None;
+                        let t = self.map.atlas_triangle(j) as usize;
+                        samples.clear();
+                        for g in 0..groups {
+                            // The views' interpolated feathers first: where a view's is
+                            // 0, it has no weight, and its look is not needed.
+                            let mut feathers = [0.0f32; FEATHER_LANES];
+                            for (&i, &w) in taps.index.iter().zip(&taps.weight) {
+                                let codes = &coarse.feathers[i * groups + g];
+                                for (f, &c) in feathers.iter_mut().zip(codes) {
+                                    *f += w * f32::from(c);
+                                }
+                            }
+                            for (l, &feather) in feathers.iter().enumerate() {
+                                let k = g * FEATHER_LANES + l;
+                                if feather <= 0.0 || k >= k_views {
+                                    continue;
+                                }
+                                let (p, nrm) = *texel.get_or_insert_with(|| self.texel(y, j));
+                                let Some(look) = self.valid_look(k, p, nrm, &maps[k]) else {
+                                    continue;
+                                };
+                                let geo = &self.views[k];
+                                let cb = pow_beta(look.certainty.min(1.0), geo.beta);
+                                let w = cb * feather / 65535.0;
+                                if w > 0.0 {
+                                    let s = &mut sums.views[k];
+                                    s.valid_texels += 1;
+                                    s.fp_sum += f64::from(cb) * f64::from(footprints[k][t]);
+                                    s.fp_weight += f64::from(cb);
+                                    let c = geo.sample(look.pixel);
+                                    samples.push((
+                                        k,
+                                        w,
+                                        std::array::from_fn(|i| c[i] * gains[k][i]),
+                                    ));
+                                }
+                            }
+                        }
+                        let total: f32 = samples.iter().map(|s| s.1).sum();
+                        if total < HOLE_WEIGHT {
+                            *out = taps.of(&coarse.texture);
+                            continue;
+                        }
+                        sums.seen_texels += 1;
+                        let correction = taps.of(&coarse.correction);
+                        let mut colour = [0.0f32; 3];
+                        let mut best = 0;
+                        for (b, s) in samples.iter().enumerate() {
+                            let share = s.1 / total;
+                            sums.share[s.0] += f64::from(share);
+                            for (o, v) in colour.iter_mut().zip(s.2) {
+                                *o += share * v;
+                            }
+                            if s.1 > samples[best].1 {
+                                best = b;
+                            }
+                        }
+                        let k_best = samples[best].0;
+                        dominant[x] = Some(k_best as u8); // k < MAX_VIEWS = 255
+                        sums.dominant_texels[k_best] += 1;
+                        *out = std::array::from_fn(|c| (colour[c] + correction[c]).max(0.0));
+                    }
+                }
+                sums
+            })
+            .collect();
+        drop(coarse.feathers);
+        drop(coarse.correction);
+        let mut sums = FineSums::new(k_views);
+        for p in &partial {
+            sums.seen_texels += p.seen_texels;
+            for k in 0..k_views {
+                sums.share[k] += p.share[k];
+                sums.dominant_texels[k] += p.dominant_texels[k];
+                let (s, q) = (&mut sums.views[k], &p.views[k]);
+                s.valid_texels += q.valid_texels;
+                s.fp_sum += q.fp_sum;
+                s.fp_weight += q.fp_weight;
+            }
+        }
+        drop(partial);
+        if sums.seen_texels == 0 {
+            return Err(TextureError::NothingSeen);
+        }
+
+        // The gutter.
         let mut island = vec![false; len];
         for y in 0..n {
             for j in self.map.row(y) {
-                let i = self.map.index(y, j);
-                island[i] = true;
-                known[i] = seen[j];
+                island[self.map.index(y, j)] = true;
             }
         }
-        drop(seen);
-        grid::push_pull(self.grid, &mut texture, &known);
-        drop(known);
         grid::dilate(self.grid, &mut texture, &island, self.config.dilate());
         drop(island);
 
         // Provenance and warnings.
         let island_texels = self.map.len();
+        let seen_texels = sums.seen_texels;
         let mut warnings = Vec::new();
         let overlap = self.map.uv_area_texels - island_texels as f64;
         if overlap > (0.01 * self.map.uv_area_texels).max(64.0) {
@@ -878,11 +1064,15 @@ impl<'a> Fusion<'a> {
             });
         }
         let mut contributions = Vec::with_capacity(k_views);
-        for k in 0..k_views {
+        for (k, (v, g)) in sums.views.iter().zip(gains).enumerate() {
             let name = self.names[k].to_string();
-            let share = share[k] / seen_texels as f64;
-            let (valid_texels, footprint_px) = summary[k];
-            if valid_texels == 0 || share < NO_CONTRIBUTION_SHARE {
+            let share = sums.share[k] / seen_texels as f64;
+            let footprint_px = if v.fp_weight > 0.0 {
+                v.fp_sum / v.fp_weight
+            } else {
+                0.0
+            };
+            if v.valid_texels == 0 || share < NO_CONTRIBUTION_SHARE {
                 warnings.push(TextureWarning::NoContribution {
                     view: k,
                     name: name.clone(),
@@ -894,7 +1084,7 @@ impl<'a> Fusion<'a> {
                     footprint_px,
                 });
             }
-            let g = gains[k];
+            let g = *g;
             if g.iter()
                 .any(|&g| !(PLAUSIBLE_GAIN.0..=PLAUSIBLE_GAIN.1).contains(&g))
             {
@@ -906,8 +1096,8 @@ impl<'a> Fusion<'a> {
             }
             contributions.push(ViewContribution {
                 name,
-                valid_texels,
-                dominant_texels: dominant_texels[k],
+                valid_texels: v.valid_texels,
+                dominant_texels: sums.dominant_texels[k],
                 share,
                 gain: g,
                 texel_footprint_px: footprint_px,
@@ -932,6 +1122,40 @@ impl<'a> Fusion<'a> {
             },
             warnings,
         })
+    }
+}
+
+/// What the half-size fusion hands to the full-size pass, on dense grids of half the
+/// texture's size.
+struct Coarse {
+    grid: Grid,
+    /// Per texel, every view's feather code (0 where it is not valid), in groups of
+    /// [`FEATHER_LANES`] views: `⌈K / 8⌉` groups per texel.
+    feathers: Vec<[u16; FEATHER_LANES]>,
+    /// The multiband blend minus the plain weighted blend, push-pull filled.
+    correction: Vec<[f32; 3]>,
+    /// The multiband blend, push-pull filled.
+    texture: Vec<[f32; 3]>,
+    /// Per view and channel.
+    gains: Vec<[f32; 3]>,
+}
+
+/// What the full-size pass sums over one chunk of rows.
+struct FineSums {
+    views: Vec<ViewStats>,
+    share: Vec<f64>,
+    dominant_texels: Vec<usize>,
+    seen_texels: usize,
+}
+
+impl FineSums {
+    fn new(views: usize) -> FineSums {
+        FineSums {
+            views: vec![ViewStats::default(); views],
+            share: vec![0.0; views],
+            dominant_texels: vec![0; views],
+            seen_texels: 0,
+        }
     }
 }
 

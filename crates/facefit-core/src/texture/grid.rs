@@ -188,25 +188,96 @@ fn vertical_terms(row: &mut [f32], other: &[f32], wrap: bool) {
     }
 }
 
+/// The four texels and weights of a bilinear lookup at continuous texel coordinates
+/// `(fx, fy)` (texel centres at integers; rows clamp, columns clamp or wrap).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Taps {
+    pub index: [usize; 4],
+    pub weight: [f32; 4],
+}
+
+/// The two texels and the weight of the second along one axis of a bilinear lookup.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct AxisTaps {
+    pub a: usize,
+    pub b: usize,
+    pub t: f32,
+}
+
+impl Taps {
+    pub fn at(grid: Grid, fx: f64, fy: f64) -> Taps {
+        let axis = |f: f64, map: &dyn Fn(isize) -> usize| {
+            let f0 = f.floor();
+            let i = f0 as isize;
+            AxisTaps {
+                a: map(i),
+                b: map(i + 1),
+                t: (f - f0) as f32,
+            }
+        };
+        let x = axis(fx, &|i| grid.col(i));
+        let y = axis(fy, &|i| grid.row(i));
+        Taps::from_axes(grid, y, x)
+    }
+
+    /// Per column (or row) of a grid twice as large in each direction, the taps on
+    /// `coarse` of its texel centre: fine texel `i` sits at coarse coordinate
+    /// `(i + 0.5)/2 − 0.5`.
+    pub fn upsampling(coarse: Grid, fine_len: usize, columns: bool) -> Vec<AxisTaps> {
+        (0..fine_len)
+            .map(|i| {
+                let t = Taps::at(
+                    coarse,
+                    (i as f64 + 0.5) / 2.0 - 0.5,
+                    (i as f64 + 0.5) / 2.0 - 0.5,
+                );
+                let (a, b, t_b) = if columns {
+                    (
+                        t.index[0] % coarse.width,
+                        t.index[1] % coarse.width,
+                        t.weight[1] + t.weight[3],
+                    )
+                } else {
+                    (
+                        t.index[0] / coarse.width,
+                        t.index[2] / coarse.width,
+                        t.weight[2] + t.weight[3],
+                    )
+                };
+                AxisTaps { a, b, t: t_b }
+            })
+            .collect()
+    }
+
+    pub fn from_axes(grid: Grid, y: AxisTaps, x: AxisTaps) -> Taps {
+        let w = grid.width;
+        let (tx, ty) = (x.t, y.t);
+        Taps {
+            index: [y.a * w + x.a, y.a * w + x.b, y.b * w + x.a, y.b * w + x.b],
+            weight: [
+                (1.0 - tx) * (1.0 - ty),
+                tx * (1.0 - ty),
+                (1.0 - tx) * ty,
+                tx * ty,
+            ],
+        }
+    }
+
+    /// The interpolated value of `data` (one entry per texel of the grid).
+    pub fn of<const C: usize>(&self, data: &[[f32; C]]) -> [f32; C] {
+        let mut out = [0.0; C];
+        for (&i, &w) in self.index.iter().zip(&self.weight) {
+            for (o, v) in out.iter_mut().zip(&data[i]) {
+                *o += w * v;
+            }
+        }
+        out
+    }
+}
+
 /// Bilinear lookup at continuous texel coordinates (texel centres at integers).
 fn bilinear<const C: usize>(grid: Grid, data: &[[f32; C]], fx: f64, fy: f64) -> [f32; C] {
-    let (x0, y0) = (fx.floor(), fy.floor());
-    let (tx, ty) = ((fx - x0) as f32, (fy - y0) as f32);
-    let (x0, y0) = (x0 as isize, y0 as isize);
-    let (xa, xb) = (grid.col(x0), grid.col(x0 + 1));
-    let (ya, yb) = (grid.row(y0), grid.row(y0 + 1));
-    let w = grid.width;
-    let (a, b, c, d) = (
-        data[ya * w + xa],
-        data[ya * w + xb],
-        data[yb * w + xa],
-        data[yb * w + xb],
-    );
-    std::array::from_fn(|k| {
-        let top = a[k] + (b[k] - a[k]) * tx;
-        let bottom = c[k] + (d[k] - c[k]) * tx;
-        top + (bottom - top) * ty
-    })
+    Taps::at(grid, fx, fy).of(data)
 }
 
 /// Fills the texels that are not `known` by push-pull: each coarser level averages the

@@ -36,39 +36,53 @@
 //!    lattice of at most 512 × 512 texels (every texel up to 512², every
 //!    `size/512`-th in x and y above), so larger textures sample no more photo pixels
 //!    for the gains than a 512² one.
-//! 5. **Multiband blend** (Burt & Adelson 1983, SPEC §6.3). Per view, the gained
-//!    samples form a texture `T_k` on its valid texels (mask `M_k`); its Gaussian
-//!    pyramid is the normalised convolution `G_l = reduce^l(M_k T_k) / reduce^l(M_k)`,
-//!    defined wherever the view's weight reaches at that level (no filling, no dark
-//!    halos), and its Laplacian bands `G_l − expand(G_{l+1})` are blended with the
-//!    Gaussian pyramid of the normalised weight `W̃_k = w_k / Σ w`, band by band, and the
-//!    pyramid collapsed. Views are added one at a time to running numerator/denominator
-//!    pyramids; the finest level is kept on the island texels only.
-//! 6. **Holes and gutter.** Island texels with `Σ w < 1e-3` ([`HOLE_WEIGHT`]) are holes,
-//!    filled by push-pull from the seen texels, which also gives everything outside the
-//!    islands a smooth background; then the islands are dilated by `dilate` texels into
-//!    the gutter (each gutter texel repeats the island texel it grew from), so bilinear
-//!    and mip-mapped lookups at island edges stay on the island's colours.
+//! 5. **Multiband blend** (Burt & Adelson 1983, SPEC §6.3), in two resolutions. Steps
+//!    2–4 and the blend proper run on a texture of half the size (the feather width
+//!    halved in texels, one band fewer; the z-buffers of step 2 are shared, as they
+//!    are the photos'). There, per view, the gained samples form a texture `T_k` on its
+//!    valid texels (mask `M_k`); its Gaussian pyramid is the normalised convolution
+//!    `G_l = reduce^l(M_k T_k) / reduce^l(M_k)`, defined wherever the view's weight
+//!    reaches at that level (no filling, no dark halos), and its Laplacian bands
+//!    `G_l − expand(G_{l+1})` are blended with the Gaussian pyramid of the normalised
+//!    weight `W̃_k = w_k / Σ w`, band by band, and the pyramid collapsed. Views are added
+//!    one at a time to running numerator/denominator pyramids; the finest level is kept
+//!    on the island texels only. Beside it the plain blend `Σ W̃_k T_k` is summed; the
+//!    **correction** `C` is the half-size multiband blend minus that plain blend.
+//!    At full size every texel takes the plain blend of the photos,
+//!    `Σ w_k T_k / Σ w_k` with `w_k = c_k^β · F̂_k` (the certainty and validity of
+//!    step 2 at full resolution, the feather `F̂_k` interpolated bilinearly from the
+//!    half-size one), plus `C` interpolated bilinearly. This is the multiband blend:
+//!    its finest band is `Σ w_k (T_k − E G_k) / Σ w_k`, so the blend is
+//!    `Σ w_k T_k / Σ w_k − Σ w_k E G_k / Σ w_k + E(coarser bands)`, and the last two
+//!    terms are what the half-size fusion gives as `C` (with the half-size weights in
+//!    place of the full ones, which the feathers make smooth over `d_f` texels). With
+//!    one view everywhere `C = 0` and the texture is the view's. The full-size pass
+//!    needs no per-view buffer: all views are sampled per texel, only where `F̂_k > 0`.
+//! 6. **Holes and gutter.** At half size, the blend and `C` are filled by push-pull
+//!    from the seen texels. Full-size island texels with `Σ w < 1e-3`
+//!    ([`HOLE_WEIGHT`]) are holes and take the filled half-size blend, interpolated,
+//!    as does everything outside the islands (a smooth background); then the islands
+//!    are dilated by `dilate` texels into the gutter (each gutter texel repeats the
+//!    island texel it grew from), so bilinear and mip-mapped lookups at island edges
+//!    stay on the island's colours.
 //!
-//! Memory (N² texels, a share s of them in the islands, K views), at the peak — adding
-//! a view to the blend: per island texel the texel map 6 B, each view's share of the
-//! texel's weight 2K B (16-bit codes in steps of 1/65534; the certainties and summed
-//! weights are gone by then: the blend needs only the shares, which take the feathers'
-//! place), the seen flag 1 B, the finest level's running sums 16 B and the view's
-//! colour and weight 16 B; per texel the provenance 2 B; the coarser levels' running
-//! sums 16 × 1/3 ≈ 5.3 B and the view's coarser levels (premultiplied colour, mask,
-//! weight, normalised colour: 32 × 1/3 B) with the reduce's scratch (about 2.5 B):
-//! ≈ (39 + 2K)·s + 20 B per texel. With 5 views and s ≈ 0.8 (the default template)
-//! that is about 60 MB at 1024², 250 MB at 2048² and 1 GB at 4096²; the texture
-//! itself (12 B per texel) comes on top at the end, when the per-view buffers are
-//! gone. Before the blend, while valid texels are found and weighed, the certainties
-//! (2K B per island texel) and feathers (2K B) are held, and first the views'
+//! Memory (N² texels, a share s of them in the islands, K views). First the views'
 //! z-buffers and visibility limits (per pixel of the head's extent in the photo: 8 B,
 //! and while the margins are found 10 B more for the front triangle, what it shows and
-//! a distance), all views at once. Never more than one view's pyramid exists at a time.
-//! The photos come on top as they were decoded, [`SrgbImage`]s of 3 B per pixel (6 B
-//! for 16-bit ones; 29 MB for five 1600×1200 photos), read through the sRGB table where
-//! a texel samples them.
+//! a distance), all views at once; the limits (4 B per pixel) are kept to the end.
+//! Then the half-size fusion (N²/4 texels): at its peak, adding a view to the blend,
+//! per island texel the texel map 6 B, the shares 2K B, the seen flag 1 B, the finest
+//! level's running sums 16 B, the view's colour and weight 16 B and the plain blend
+//! 12 B, per texel the interleaved feathers 16·⌈K/8⌉ B, and the coarser levels (about
+//! 18 B per texel of the half-size grid in all); before that, the certainties and
+//! feathers, 4K B per island texel. It hands on, per half-size texel, the feathers, `C`
+//! and the filled blend (16·⌈K/8⌉ + 24 B). The full-size pass holds the texel map
+//! (6 B per island texel), the texture (12 B per texel) and the provenance (2 B per
+//! texel); the dilation adds 2 B per texel. At 2048² with 5 views and s ≈ 0.8 (the
+//! default template) that is about 140 MB at the peak, in the full-size pass. The photos
+//! come on top as they were decoded, [`SrgbImage`]s of 3 B per pixel (6 B for 16-bit
+//! ones; 29 MB for five 1600×1200 photos), read through the sRGB table where a texel
+//! samples them.
 //!
 //! Work runs on the rayon thread pool: the views' z-buffers in parallel (each in
 //! parallel bands of rows), and within every step rows (or fixed chunks of rows) of
@@ -261,7 +275,9 @@ pub struct ViewImage<'a> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct ViewContribution {
     pub name: String,
-    /// Island texels valid in this view (inside the photo, facing it, unoccluded).
+    /// Island texels this view paints: valid in it (inside the photo, facing it,
+    /// unoccluded) with a weight above 0 (its feather is 0 at the boundary of its valid
+    /// texels).
     pub valid_texels: usize,
     /// Seen texels where this view has the largest weight.
     pub dominant_texels: usize,
@@ -270,8 +286,8 @@ pub struct ViewContribution {
     pub share: f64,
     /// The gain applied per channel (1 without gain compensation).
     pub gain: [f32; 3],
-    /// Mean size of a texel in the photo, pixels (certainty-weighted over the valid
-    /// texels; the square root of the projected area of a texel). Below 0.5 the texture
+    /// Mean size of a texel in the photo, pixels (certainty-weighted over the texels
+    /// counted in `valid_texels`; the square root of the projected area of a texel). Below 0.5 the texture
     /// has more detail than the photo gives.
     pub texel_footprint_px: f64,
 }
