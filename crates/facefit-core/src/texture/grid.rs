@@ -204,19 +204,24 @@ pub(super) struct AxisTaps {
     pub t: f32,
 }
 
+impl AxisTaps {
+    /// The taps at continuous coordinate `f` (texel centres at integers), with `texel`
+    /// clamping or wrapping an index onto the axis.
+    fn at(f: f64, texel: impl Fn(isize) -> usize) -> AxisTaps {
+        let f0 = f.floor();
+        let i = f0 as isize;
+        AxisTaps {
+            a: texel(i),
+            b: texel(i + 1),
+            t: (f - f0) as f32,
+        }
+    }
+}
+
 impl Taps {
     pub fn at(grid: Grid, fx: f64, fy: f64) -> Taps {
-        let axis = |f: f64, map: &dyn Fn(isize) -> usize| {
-            let f0 = f.floor();
-            let i = f0 as isize;
-            AxisTaps {
-                a: map(i),
-                b: map(i + 1),
-                t: (f - f0) as f32,
-            }
-        };
-        let x = axis(fx, &|i| grid.col(i));
-        let y = axis(fy, &|i| grid.row(i));
+        let x = AxisTaps::at(fx, |i| grid.col(i));
+        let y = AxisTaps::at(fy, |i| grid.row(i));
         Taps::from_axes(grid, y, x)
     }
 
@@ -226,25 +231,12 @@ impl Taps {
     pub fn upsampling(coarse: Grid, fine_len: usize, columns: bool) -> Vec<AxisTaps> {
         (0..fine_len)
             .map(|i| {
-                let t = Taps::at(
-                    coarse,
-                    (i as f64 + 0.5) / 2.0 - 0.5,
-                    (i as f64 + 0.5) / 2.0 - 0.5,
-                );
-                let (a, b, t_b) = if columns {
-                    (
-                        t.index[0] % coarse.width,
-                        t.index[1] % coarse.width,
-                        t.weight[1] + t.weight[3],
-                    )
+                let f = (i as f64 + 0.5) / 2.0 - 0.5;
+                if columns {
+                    AxisTaps::at(f, |x| coarse.col(x))
                 } else {
-                    (
-                        t.index[0] / coarse.width,
-                        t.index[2] / coarse.width,
-                        t.weight[2] + t.weight[3],
-                    )
-                };
-                AxisTaps { a, b, t: t_b }
+                    AxisTaps::at(f, |y| coarse.row(y))
+                }
             })
             .collect()
     }
