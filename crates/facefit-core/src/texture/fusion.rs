@@ -22,6 +22,7 @@ use super::{
 };
 
 /// The deformed textured surface: normals per position and the head's size.
+#[derive(Clone)]
 struct Surface<'a> {
     positions: &'a [Point3<f64>],
     /// Unit normal per position (zero where no textured triangle gives one).
@@ -297,6 +298,28 @@ fn split_rows<'s, T>(
     out
 }
 
+/// The island texels of `atlas` at `size`², their grid, and the surface's affine maps
+/// over each raster triangle.
+fn texels(
+    atlas: &UvAtlas,
+    surface: &Surface<'_>,
+    size: u32,
+) -> Result<(TexelMap, Grid, Vec<TexelPlane>), TextureError> {
+    let map = atlas::rasterize_atlas(atlas, size)?;
+    let n = size as usize;
+    let grid = Grid {
+        width: n,
+        height: n,
+        wrap_x: atlas.wrap_u,
+    };
+    let planes = map
+        .raster
+        .iter()
+        .map(|&(t, q)| surface.plane(t, q))
+        .collect();
+    Ok((map, grid, planes))
+}
+
 /// The state of one fusion.
 pub(super) struct Fusion<'a> {
     atlas: UvAtlas,
@@ -322,19 +345,8 @@ impl<'a> Fusion<'a> {
         views: &[ViewImage<'a>],
         config: &TextureConfig,
     ) -> Result<Fusion<'a>, TextureError> {
-        let map = atlas::rasterize_atlas(&atlas, config.size)?;
-        let n = config.size as usize;
-        let grid = Grid {
-            width: n,
-            height: n,
-            wrap_x: atlas.wrap_u,
-        };
         let surface = Surface::new(positions, &atlas);
-        let planes = map
-            .raster
-            .iter()
-            .map(|&(t, q)| surface.plane(t, q))
-            .collect();
+        let (map, grid, planes) = texels(&atlas, &surface, config.size)?;
         let occluders = mesh.position_triangles();
         let mut textured = vec![false; occluders.len()];
         for &t in &atlas.source_triangle {
@@ -674,23 +686,12 @@ impl<'a> Fusion<'a> {
             bands: Some(self.config.bands().saturating_sub(1).max(1)),
             ..self.config
         };
-        let map = atlas::rasterize_atlas(&self.atlas, config.size)?;
-        let n = config.size as usize;
-        let surface = Surface::new(self.positions, &self.atlas);
-        let planes = map
-            .raster
-            .iter()
-            .map(|&(t, q)| surface.plane(t, q))
-            .collect();
+        let (map, grid, planes) = texels(&self.atlas, &self.surface, config.size)?;
         Ok(Fusion {
             atlas: self.atlas.clone(),
             map,
-            grid: Grid {
-                width: n,
-                height: n,
-                wrap_x: self.grid.wrap_x,
-            },
-            surface,
+            grid,
+            surface: self.surface.clone(),
             planes,
             views: self.views.clone(),
             names: self.names.clone(),
