@@ -159,6 +159,33 @@ fn benches(c: &mut Criterion) {
         );
     }
 
+    // The z-buffer the texture fusion draws per view: the whole template through a
+    // 1600×1200 front camera, with the front triangle per pixel (for the margins).
+    {
+        let camera = facefit_core::camera::Camera::orbit(0.0, 0.0, 0.6, 1900.0, [800.0, 600.0]);
+        let view = facefit_core::raster::View {
+            rotation: *camera.rotation.matrix(),
+            translation: camera.translation,
+            focal_px: camera.focal_px,
+            principal: camera.principal,
+            width: 1600,
+            height: 1200,
+        };
+        let triangles = t.mesh.position_triangles();
+        c.bench_function("raster/depth_template_front_1600x1200", |b| {
+            b.iter(|| {
+                facefit_core::raster::rasterize_depth(
+                    &t.mesh.positions,
+                    &triangles,
+                    black_box(&view),
+                    false,
+                    true,
+                )
+                .unwrap()
+            })
+        });
+    }
+
     let photos = texture_photos(&t);
     let views: Vec<facefit_core::texture::ViewImage> = photos
         .iter()

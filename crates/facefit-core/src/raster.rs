@@ -334,40 +334,47 @@ impl DepthRaster {
         // it are empty, and so is every rectangle pixel next to them that is not at the
         // image edge. An empty pixel has infinite depth, so the block's maximum is
         // infinite exactly when it holds one.
-        // Horizontal 3-tap minimum and maximum, then vertical.
-        let mut lo = vec![0.0f32; w * h];
-        let mut hi = vec![0.0f32; w * h];
-        lo.par_chunks_mut(w.max(1))
-            .zip(hi.par_chunks_mut(w.max(1)))
-            .enumerate()
-            .for_each(|(y, (lo, hi))| {
-                let d = &self.depth[y * w..(y + 1) * w];
-                for x in 0..w {
-                    let (a, b) = (x.saturating_sub(1), (x + 1).min(w - 1));
-                    let (l, m, r) = (d[a], d[x], d[b]);
-                    lo[x] = l.min(m).min(r);
-                    hi[x] = l.max(m).max(r);
-                }
-            });
+        // Horizontal 3-tap minimum and maximum, then vertical, over bands of rows in
+        // parallel: each band takes the horizontal pass of its rows and the one above and
+        // below it into a scratch buffer of its thread.
         let mut limit = vec![f32::INFINITY; w * h];
-        limit
-            .par_chunks_mut(w.max(1))
-            .enumerate()
-            .for_each(|(y, out)| {
-                let (a, b) = (y.saturating_sub(1), (y + 1).min(h - 1));
-                let (la, lm, lb) = (&lo[a * w..][..w], &lo[y * w..][..w], &lo[b * w..][..w]);
-                let (ha, hm, hb) = (&hi[a * w..][..w], &hi[y * w..][..w], &hi[b * w..][..w]);
-                for x in 0..w {
-                    let d_max = ha[x].max(hm[x]).max(hb[x]);
-                    if d_max == f32::INFINITY {
-                        continue;
+        let bands = limit.par_chunks_mut((w * VISIBILITY_ROWS).max(1));
+        bands.enumerate().for_each_init(
+            || (Vec::new(), Vec::new()),
+            |(lo, hi): &mut (Vec<f32>, Vec<f32>), (b, band)| {
+                let y0 = b * VISIBILITY_ROWS;
+                let y1 = y0 + band.len() / w;
+                let (r0, r1) = (y0.saturating_sub(1), (y1 + 1).min(h));
+                lo.resize((r1 - r0) * w, 0.0);
+                hi.resize((r1 - r0) * w, 0.0);
+                for y in r0..r1 {
+                    let d = &self.depth[y * w..(y + 1) * w];
+                    let (lo, hi) = (&mut lo[(y - r0) * w..][..w], &mut hi[(y - r0) * w..][..w]);
+                    for x in 0..w {
+                        let (a, b) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                        let (l, m, r) = (d[a], d[x], d[b]);
+                        lo[x] = l.min(m).min(r);
+                        hi[x] = l.max(m).max(r);
                     }
-                    let d_min = la[x].min(lm[x]).min(lb[x]);
-                    let (d_min, d_max) = (f64::from(d_min), f64::from(d_max));
-                    let bias = Raster::SLOPE_BIAS_PX * (d_max - d_min) / 2.0;
-                    out[x] = (d_max + tolerance + bias) as f32;
                 }
-            });
+                for (y, out) in (y0..y1).zip(band.chunks_mut(w)) {
+                    let (a, b) = (y.saturating_sub(1) - r0, (y + 1).min(h - 1) - r0);
+                    let m = y - r0;
+                    let (la, lm, lb) = (&lo[a * w..][..w], &lo[m * w..][..w], &lo[b * w..][..w]);
+                    let (ha, hm, hb) = (&hi[a * w..][..w], &hi[m * w..][..w], &hi[b * w..][..w]);
+                    for x in 0..w {
+                        let d_max = ha[x].max(hm[x]).max(hb[x]);
+                        if d_max == f32::INFINITY {
+                            continue;
+                        }
+                        let d_min = la[x].min(lm[x]).min(lb[x]);
+                        let (d_min, d_max) = (f64::from(d_min), f64::from(d_max));
+                        let bias = Raster::SLOPE_BIAS_PX * (d_max - d_min) / 2.0;
+                        out[x] = (d_max + tolerance + bias) as f32;
+                    }
+                }
+            },
+        );
         VisibilityMap {
             width: self.width,
             height: self.height,
@@ -380,6 +387,9 @@ impl DepthRaster {
         }
     }
 }
+
+/// Rows per parallel work item of [`DepthRaster::visibility`].
+const VISIBILITY_ROWS: usize = 32;
 
 /// The visibility rule of [`Raster::is_visible`] precomputed per pixel: a point at pixel
 /// `(x, y)` with camera depth `z` is visible when it lies in the image, in front of the
@@ -487,10 +497,10 @@ pub fn rasterize_depth(
 }
 
 /// Renders the coverage of `triangles` seen through `view` (as [`rasterize`] does: the
-/// same triangle and barycentrics per pixel) and returns `row(y, pixels)` for every image
-/// row `y`, in row order, where `pixels` yields the covered pixels of that row as
-/// `(x, triangle, barycentric)` in increasing `x`. Bands of rows are drawn in parallel;
-/// only one band's buffers per thread exist at a time.
+/// same front triangle per pixel) and returns `row(y, triangles)` for every image row
+/// `y`, in row order, where `triangles` holds the front triangle of each pixel of that
+/// row ([`Raster::EMPTY`] where none). Bands of rows are drawn in parallel; only one
+/// band's buffers per thread exist at a time.
 pub fn rasterize_rows<T, F>(
     positions: &[Point3<f64>],
     triangles: &[[u32; 3]],
@@ -500,7 +510,7 @@ pub fn rasterize_rows<T, F>(
 ) -> Result<Vec<T>, RasterError>
 where
     T: Send,
-    F: Fn(usize, &mut dyn Iterator<Item = (usize, u32, [f32; 3])>) -> T + Sync,
+    F: Fn(usize, &[u32]) -> T + Sync,
 {
     check_input(positions, triangles, view)?;
     let scene = Scene::new(positions, triangles, view, cull_backfaces);
@@ -510,16 +520,14 @@ where
         .par_iter()
         .enumerate()
         .map_init(
-            || (Vec::new(), Vec::new(), Vec::new()),
-            |(depth, tri, bary), (b, bin)| {
+            || (Vec::new(), Vec::new()),
+            |(depth, tri), (b, bin)| {
                 let y0 = b * BAND_ROWS;
                 let h = BAND_ROWS.min(ih - y0);
                 depth.clear();
                 depth.resize(iw * h, f32::INFINITY);
                 tri.clear();
                 tri.resize(iw * h, Raster::EMPTY);
-                bary.clear();
-                bary.resize(iw * h, [0.0f32; 3]);
                 let mut target = Target {
                     rect: Rect {
                         x0: 0,
@@ -529,23 +537,13 @@ where
                     },
                     depth,
                     triangle: tri,
-                    barycentric: bary,
+                    barycentric: &mut [],
                 };
                 for &t in bin {
                     scene.draw_triangle(&mut target, t as usize);
                 }
                 (0..h)
-                    .map(|y| {
-                        let tr = &tri[y * iw..(y + 1) * iw];
-                        let ba = &bary[y * iw..(y + 1) * iw];
-                        let mut it = tr
-                            .iter()
-                            .zip(ba)
-                            .enumerate()
-                            .filter(|(_, (t, _))| **t != Raster::EMPTY)
-                            .map(|(x, (&t, &b))| (x, t, b));
-                        row(y0 + y, &mut it)
-                    })
+                    .map(|y| row(y0 + y, &tri[y * iw..(y + 1) * iw]))
                     .collect()
             },
         )
@@ -1131,27 +1129,16 @@ mod tests {
         let full = rasterize(&positions, &triangles, &view, false).unwrap();
         assert!(full.covered() > 500);
         let depth = rasterize_depth(&positions, &triangles, &view, false, true).unwrap();
-        let rows = rasterize_rows(&positions, &triangles, &view, false, |_, px| {
-            px.collect::<Vec<_>>()
-        })
-        .unwrap();
+        let rows =
+            rasterize_rows(&positions, &triangles, &view, false, |_, row| row.to_vec()).unwrap();
         for y in 0..view.height {
             for x in 0..view.width {
                 let i = (y * view.width + x) as usize;
                 assert_eq!(depth.depth_at(x, y).to_bits(), full.depth[i].to_bits());
                 assert_eq!(depth.triangle_at(x, y), full.triangle[i]);
             }
-            let covered: Vec<(usize, u32, [f32; 3])> = (0..view.width as usize)
-                .map(|x| y as usize * view.width as usize + x)
-                .filter(|&i| full.triangle[i] != Raster::EMPTY)
-                .map(|i| {
-                    (
-                        i % view.width as usize,
-                        full.triangle[i],
-                        full.barycentric[i],
-                    )
-                })
-                .collect();
+            let w = view.width as usize;
+            let covered = &full.triangle[y as usize * w..][..w];
             assert_eq!(rows[y as usize], covered);
         }
     }

@@ -9,7 +9,7 @@ use std::collections::HashMap;
 use nalgebra::{Matrix3, Point3, Vector3};
 
 use crate::mesh::Mesh;
-use crate::raster::{self, RasterError, View};
+use crate::raster::{self, Raster, RasterError, View};
 
 /// The UV layout a fused texture belongs to: a vertex set of its own (position index and
 /// UV per vertex) and one triangle per textured mesh triangle.
@@ -236,8 +236,15 @@ pub(super) fn rasterize_atlas(atlas: &UvAtlas, size: u32) -> Result<TexelMap, Ra
         height: size,
     };
     let rows: Vec<Vec<(u16, u32)>> =
-        raster::rasterize_rows(&points, &triangles, &view, false, |_, pixels| {
-            pixels.map(|(x, t, _)| (x as u16, t)).collect() // x < size <= 4096
+        raster::rasterize_rows(&points, &triangles, &view, false, |_, row| {
+            let covered = row.iter().filter(|&&t| t != Raster::EMPTY).count();
+            let mut texels = Vec::with_capacity(covered);
+            for (x, &t) in row.iter().enumerate() {
+                if t != Raster::EMPTY {
+                    texels.push((x as u16, t)); // x < size <= 4096
+                }
+            }
+            texels
         })?;
     let total: usize = rows.iter().map(Vec::len).sum();
     let mut row_start = Vec::with_capacity(rows.len() + 1);
