@@ -120,21 +120,14 @@ struct TexelPlane {
 }
 
 impl TexelPlane {
-    /// Point and unit normal (zero if undefined) at texel `(x, y)`.
+    /// Point and normal at texel `(x, y)`: the normal interpolated from the corners',
+    /// not normalised (the looks divide by its length once, with the distance).
     fn at(&self, x: usize, y: usize) -> ([f32; 3], [f32; 3]) {
         let (dx, dy) = (x as f32 - self.origin[0], y as f32 - self.origin[1]);
         let eval = |m: &[[f32; 3]; 3]| -> [f32; 3] {
             std::array::from_fn(|c| m[0][c] + m[1][c] * dx + m[2][c] * dy)
         };
-        let p = eval(&self.p);
-        let n = eval(&self.n);
-        let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-        let n = if len > 0.0 {
-            n.map(|c| c / len)
-        } else {
-            [0.0; 3]
-        };
-        (p, n)
+        (eval(&self.p), eval(&self.n))
     }
 }
 
@@ -207,8 +200,8 @@ struct Look {
 }
 
 impl ViewGeometry<'_> {
-    /// Where `p` (with unit normal `n`) is seen, if it faces the camera and projects
-    /// inside the photo minus the border.
+    /// Where `p` (with normal `n`, of any length) is seen, if it faces the camera and
+    /// projects inside the photo minus the border.
     fn look(&self, p: [f32; 3], n: [f32; 3]) -> Option<Look> {
         let d: [f32; 3] = std::array::from_fn(|c| self.centre[c] - p[c]);
         let dn = n[0] * d[0] + n[1] * d[1] + n[2] * d[2];
@@ -235,7 +228,8 @@ impl ViewGeometry<'_> {
         if !inside {
             return None;
         }
-        let c = dn / (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let nn = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
+        let c = dn / ((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) * nn).sqrt();
         if c.is_nan() || c <= 0.0 {
             return None;
         }
@@ -387,7 +381,8 @@ impl<'a> Fusion<'a> {
         })
     }
 
-    /// Surface point and unit normal behind island texel `j` of row `y`.
+    /// Surface point and normal (not normalised: [`TexelPlane::at`]) behind island
+    /// texel `j` of row `y`.
     fn texel(&self, y: usize, j: usize) -> ([f32; 3], [f32; 3]) {
         let plane = &self.planes[self.map.triangle[j] as usize];
         plane.at(usize::from(self.map.col[j]), y)
@@ -450,31 +445,25 @@ impl<'a> Fusion<'a> {
             height: depth.h as usize,
             wrap_x: false,
         };
-        // What each pixel shows.
-        #[derive(PartialEq)]
-        enum Shows {
-            Skin,
-            Nothing,
-            Part,
-        }
-        let shows: Vec<Shows> = depth
-            .triangle
-            .iter()
-            .map(|&t| match self.textured.get(t as usize) {
-                _ if t == Raster::EMPTY => Shows::Nothing,
-                Some(true) => Shows::Skin,
-                _ => Shows::Part,
-            })
-            .collect();
+        let mut distance = Vec::new();
         let mut scratch = Vec::new();
-        for (margin, edge) in [(outline, Shows::Nothing), (parts, Shows::Part)] {
+        // The outline's edge pixels show nothing; the parts' show a triangle that is not
+        // skin.
+        for (margin, background) in [(outline, true), (parts, false)] {
             if margin <= 0.0 {
                 continue;
             }
-            let mut distance: Vec<f32> = shows
-                .iter()
-                .map(|s| if *s == edge { 0.0 } else { f32::INFINITY })
-                .collect();
+            let edge = |t: u32| match t {
+                Raster::EMPTY => background,
+                t => !background && self.textured.get(t as usize) != Some(&true),
+            };
+            distance.clear();
+            distance.extend(
+                depth
+                    .triangle
+                    .iter()
+                    .map(|&t| if edge(t) { 0.0 } else { f32::INFINITY }),
+            );
             let reach = margin.ceil() as usize + 1;
             grid::chamfer_in_place(grid, &mut distance, reach, &mut scratch);
             // The map covers the z-buffer's rectangle, pixel for pixel.
@@ -928,6 +917,8 @@ impl<'a> Fusion<'a> {
         let gains = &coarse.gains;
         let mut texture = vec![[0.0f32; 3]; len];
         let mut dominant: Vec<Option<u8>> = vec![None; len];
+        // Whether each texel lies in a UV island, for the gutter.
+        let mut in_island = vec![false; len];
         let rows = n * CHUNK_ROWS;
         let groups = k_views.div_ceil(FEATHER_LANES);
         // The half-size grid's taps at each full-size texel centre, per column and row.
@@ -936,14 +927,16 @@ impl<'a> Fusion<'a> {
         let partial: Vec<FineSums> = texture
             .par_chunks_mut(rows)
             .zip(dominant.par_chunks_mut(rows))
+            .zip(in_island.par_chunks_mut(rows))
             .enumerate()
-            .map(|(c, (texture, dominant))| {
+            .map(|(c, ((texture, dominant), in_island))| {
                 let mut sums = FineSums::new(k_views);
                 let mut samples: Vec<(usize, f32, [f32; 3])> = Vec::with_capacity(k_views);
                 let y0 = c * CHUNK_ROWS;
-                for (dy, (row, dominant)) in texture
+                for (dy, ((row, dominant), in_island)) in texture
                     .chunks_mut(n)
                     .zip(dominant.chunks_mut(n))
+                    .zip(in_island.chunks_mut(n))
                     .enumerate()
                 {
                     let y = y0 + dy;
@@ -958,6 +951,7 @@ impl<'a> Fusion<'a> {
                             }
                         };
                         island.next();
+                        in_island[x] = true;
                         let mut texel = None;
                         let t = self.map.atlas_triangle(j) as usize;
                         samples.clear();
@@ -1045,14 +1039,8 @@ impl<'a> Fusion<'a> {
         }
 
         // The gutter.
-        let mut island = vec![false; len];
-        for y in 0..n {
-            for j in self.map.row(y) {
-                island[self.map.index(y, j)] = true;
-            }
-        }
-        grid::dilate(self.grid, &mut texture, &island, self.config.dilate());
-        drop(island);
+        grid::dilate(self.grid, &mut texture, &in_island, self.config.dilate());
+        drop(in_island);
 
         // Provenance and warnings.
         let island_texels = self.map.len();
