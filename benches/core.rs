@@ -1,6 +1,6 @@
 //! Benchmarks of the foundation's hot paths: decoding the built-in template, importing
-//! real meshes (ICT OBJ, a 1.1 MB ASE), writing the template GLB, the camera solve and
-//! texture fusion.
+//! real meshes (ICT OBJ, a 1.1 MB ASE), writing the template GLB, the camera solve, the
+//! z-buffer of one view and texture fusion.
 //!
 //! Run: `cargo bench --bench core` (criterion; reports under target/criterion/).
 
