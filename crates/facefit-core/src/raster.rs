@@ -1143,6 +1143,54 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        /// The band-wise limits equal the rule evaluated pixel by pixel: the largest and
+        /// smallest depth of the 3×3 block clipped to the rectangle, infinite where it
+        /// holds an empty pixel; on rectangles of any shape (one row, one column, band
+        /// edges).
+        #[test]
+        fn visibility_limits_match_the_block_rule(
+            w in 1usize..40,
+            h in 1usize..80,
+            seed in 0u64..1000,
+        ) {
+            let depth: Vec<f32> = (0..w * h)
+                .map(|i| {
+                    let r = (i as u64 + 1).wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ seed;
+                    let r = r.wrapping_mul(0xbf58_476d_1ce4_e5b9) >> 40;
+                    if r.is_multiple_of(7) { f32::INFINITY } else { 1.0 + (r % 1000) as f32 / 500.0 }
+                })
+                .collect();
+            let raster = DepthRaster {
+                width: w as u32 + 5,
+                height: h as u32 + 5,
+                x0: 2,
+                y0: 3,
+                w: w as u32,
+                h: h as u32,
+                depth: depth.clone(),
+                triangle: Vec::new(),
+            };
+            let tolerance = 0.01;
+            let map = raster.visibility(tolerance);
+            for y in 0..h {
+                for x in 0..w {
+                    let block = (y.saturating_sub(1)..(y + 2).min(h))
+                        .flat_map(|v| (x.saturating_sub(1)..(x + 2).min(w)).map(move |u| (u, v)))
+                        .map(|(u, v)| depth[v * w + u]);
+                    let (lo, hi) = block.fold((f32::INFINITY, 0.0f32), |(l, m), d| (l.min(d), m.max(d)));
+                    let expected = if hi == f32::INFINITY {
+                        f32::INFINITY
+                    } else {
+                        let bias = Raster::SLOPE_BIAS_PX * (f64::from(hi) - f64::from(lo)) / 2.0;
+                        (f64::from(hi) + tolerance + bias) as f32
+                    };
+                    proptest::prop_assert_eq!(map.limit[y * w + x].to_bits(), expected.to_bits(), "({}, {})", x, y);
+                }
+            }
+        }
+    }
+
     #[test]
     fn visibility_map_agrees_with_is_visible() {
         let (positions, triangles, view) = scene();
