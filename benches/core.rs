@@ -163,14 +163,7 @@ fn benches(c: &mut Criterion) {
     // 1600×1200 front camera, with the front triangle per pixel (for the margins).
     {
         let camera = facefit_core::camera::Camera::orbit(0.0, 0.0, 0.6, 1900.0, [800.0, 600.0]);
-        let view = facefit_core::raster::View {
-            rotation: *camera.rotation.matrix(),
-            translation: camera.translation,
-            focal_px: camera.focal_px,
-            principal: camera.principal,
-            width: 1600,
-            height: 1200,
-        };
+        let view = camera.raster_view(1600, 1200);
         let triangles = t.mesh.position_triangles();
         c.bench_function("raster/depth_template_front_1600x1200", |b| {
             b.iter(|| {
@@ -252,7 +245,7 @@ fn texture_photos(
 )> {
     use facefit_core::camera::Camera;
     use facefit_core::photo::{BitDepth, LinearRgb, SrgbImage};
-    use facefit_core::raster::{View, rasterize, sample_bilinear};
+    use facefit_core::raster::{rasterize, sample_bilinear};
     let (width, height) = (1600u32, 1200u32);
     let size = 512u32;
     let n = f64::from(size);
@@ -291,14 +284,7 @@ fn texture_photos(
             1900.0,
             [f64::from(width) / 2.0, f64::from(height) / 2.0],
         );
-        let view = View {
-            rotation: *camera.rotation.matrix(),
-            translation: camera.translation,
-            focal_px: camera.focal_px,
-            principal: camera.principal,
-            width,
-            height,
-        };
+        let view = camera.raster_view(width, height);
         let raster = rasterize(&m.positions, &triangles, &view, false).unwrap();
         let pixels = raster.shade([0.02, 0.02, 0.025], |tri, b| {
             let tri = tri as usize;

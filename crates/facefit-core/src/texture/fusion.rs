@@ -192,7 +192,7 @@ struct ViewGeometry<'a> {
 struct Look {
     /// Pixel in the photo (with radial distortion).
     pixel: [f32; 2],
-    /// Positional certainty `n·(C − p)/‖C − p‖`.
+    /// Positional certainty `n·(C − p)/(‖n‖ ‖C − p‖)`.
     certainty: f32,
     /// Pixel of the rasteriser's undistorted projection, and the camera depth.
     raster_pixel: [f32; 2],
@@ -249,14 +249,8 @@ impl ViewGeometry<'_> {
 
     /// The rasteriser's view of this camera (no radial distortion).
     fn raster_view(&self) -> View {
-        View {
-            rotation: *self.camera.rotation.matrix(),
-            translation: self.camera.translation,
-            focal_px: self.camera.focal_px,
-            principal: self.camera.principal,
-            width: self.image.width(),
-            height: self.image.height(),
-        }
+        self.camera
+            .raster_view(self.image.width(), self.image.height())
     }
 }
 
