@@ -995,6 +995,12 @@ impl Target<'_> {
         let (keep_triangle, keep_barycentric) =
             (!self.triangle.is_empty(), !self.barycentric.is_empty());
         let inv_z = [v[0].inv_z, v[1].inv_z, v[2].inv_z];
+        #[cfg(target_arch = "x86_64")]
+        if !keep_barycentric && std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked just above.
+            unsafe { self.cover_avx2(index, &edges, inv_z, [x0, x1, y0, y1]) };
+            return;
+        }
         let [w0, w1, w2] = [v[0].weights, v[1].weights, v[2].weights];
         for y in y0..=y1 {
             let py = centre(y);
@@ -1041,6 +1047,127 @@ impl Target<'_> {
                     let weight = |k: usize| (m[0] * w0[k] + m[1] * w1[k] + m[2] * w2[k]) as f32;
                     self.barycentric[start + o] = [weight(0), weight(1), weight(2)];
                 }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Target<'_> {
+    /// The pixel loop of [`Target::draw`] without barycentrics, four pixels of a row per
+    /// step. Every lane does the scalar loop's arithmetic in the same order (edge values,
+    /// the rounding-bound test, `z = ΣE / Σ(E/z_k)` rounded to `f32`, the strict depth
+    /// test), so the buffers come out bit for bit the same; lanes the bound cannot decide
+    /// take the exact test one by one, as there. The scalar loop stops at the end of a
+    /// row's span; here the step that leaves it stops, since a row's covered pixels are
+    /// contiguous.
+    #[target_feature(enable = "avx2")]
+    fn cover_avx2(
+        &mut self,
+        index: u32,
+        edges: &[Edge; 3],
+        inv_z: [f64; 3],
+        [x0, x1, y0, y1]: [usize; 4],
+    ) {
+        use std::arch::x86_64::*;
+
+        let r = self.rect;
+        let keep_triangle = !self.triangle.is_empty();
+        let lanes = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
+        let [s0, s1, s2] = [0, 1, 2].map(|k| _mm256_set1_pd(edges[k].dir[1]));
+        let [a0, a1, a2] = [0, 1, 2].map(|k| _mm256_set1_pd(edges[k].a[0]));
+        let [h0, h1, h2] = [0, 1, 2].map(|k| _mm256_set1_pd(edges[k].bound));
+        let [l0, l1, l2] = [0, 1, 2].map(|k| _mm256_set1_pd(-edges[k].bound));
+        let [z0, z1, z2] = inv_z.map(|v| _mm256_set1_pd(v));
+        let one = _mm256_set1_pd(1.0);
+        for y in y0..=y1 {
+            let py = y as f64 + 0.5;
+            let [r0, r1, r2] = [0, 1, 2].map(|k| _mm256_set1_pd(edges[k].row(py)));
+            let row = (y - r.y0) * r.w;
+            let mut x = x0;
+            let mut entered = false;
+            while x <= x1 {
+                let n = (x1 + 1 - x).min(4);
+                let valid = (1u32 << n) - 1;
+                // Exact: small integers and halves.
+                let px = _mm256_add_pd(_mm256_set1_pd(x as f64 + 0.5), lanes);
+                let e0 = _mm256_sub_pd(r0, _mm256_mul_pd(s0, _mm256_sub_pd(px, a0)));
+                let e1 = _mm256_sub_pd(r1, _mm256_mul_pd(s1, _mm256_sub_pd(px, a1)));
+                let e2 = _mm256_sub_pd(r2, _mm256_mul_pd(s2, _mm256_sub_pd(px, a2)));
+                let sure_in = _mm256_and_pd(
+                    _mm256_and_pd(
+                        _mm256_cmp_pd::<_CMP_GT_OQ>(e0, h0),
+                        _mm256_cmp_pd::<_CMP_GT_OQ>(e1, h1),
+                    ),
+                    _mm256_cmp_pd::<_CMP_GT_OQ>(e2, h2),
+                );
+                let sure_out = _mm256_or_pd(
+                    _mm256_or_pd(
+                        _mm256_cmp_pd::<_CMP_LT_OQ>(e0, l0),
+                        _mm256_cmp_pd::<_CMP_LT_OQ>(e1, l1),
+                    ),
+                    _mm256_cmp_pd::<_CMP_LT_OQ>(e2, l2),
+                );
+                let (sure_in, sure_out) = (
+                    _mm256_movemask_pd(sure_in) as u32,
+                    _mm256_movemask_pd(sure_out) as u32,
+                );
+                let mut inside = sure_in & valid;
+                let mut unsure = !(sure_in | sure_out) & valid;
+                if unsure != 0 {
+                    let mut e = [[0.0f64; 4]; 3];
+                    // SAFETY: each row of `e` holds 4 f64.
+                    unsafe {
+                        _mm256_storeu_pd(e[0].as_mut_ptr(), e0);
+                        _mm256_storeu_pd(e[1].as_mut_ptr(), e1);
+                        _mm256_storeu_pd(e[2].as_mut_ptr(), e2);
+                    }
+                    while unsure != 0 {
+                        let l = unsure.trailing_zeros() as usize;
+                        unsure &= unsure - 1;
+                        let qx = (x + l) as f64 + 0.5;
+                        if (0..3).all(|k| edges[k].inside(e[k][l], qx, py)) {
+                            inside |= 1 << l;
+                        }
+                    }
+                }
+                if inside == 0 {
+                    if entered {
+                        break;
+                    }
+                    x += 4;
+                    continue;
+                }
+                entered = true;
+                let q = _mm256_add_pd(
+                    _mm256_add_pd(_mm256_mul_pd(e0, z0), _mm256_mul_pd(e1, z1)),
+                    _mm256_mul_pd(e2, z2),
+                );
+                let inv_q = _mm256_div_pd(one, q);
+                let z = _mm256_cvtpd_ps(_mm256_mul_pd(
+                    _mm256_add_pd(_mm256_add_pd(e0, e1), e2),
+                    inv_q,
+                ));
+                // The depth test and the writes lane by lane: a row's span is a few
+                // pixels, and whole-lane loads would overlap the stores of the
+                // neighbouring triangle just drawn.
+                let mut depths = [0.0f32; 4];
+                // SAFETY: `depths` holds 4 f32.
+                unsafe { _mm_storeu_ps(depths.as_mut_ptr(), z) };
+                let at = row + x - r.x0;
+                while inside != 0 {
+                    let l = inside.trailing_zeros() as usize;
+                    inside &= inside - 1;
+                    let (z, i) = (depths[l], at + l);
+                    // Strictly nearer, and never NaN (a comparison with NaN is false).
+                    if z < self.depth[i] {
+                        self.depth[i] = z;
+                        if keep_triangle {
+                            self.triangle[i] = index;
+                        }
+                    }
+                }
+                x += 4;
             }
         }
     }
@@ -1144,6 +1271,69 @@ mod tests {
     }
 
     proptest::proptest! {
+        /// The depth-only rasteriser (four pixels per step where the CPU has AVX2) draws
+        /// the same depth bits and front triangles as the full one (one pixel at a time,
+        /// as it keeps barycentrics): random triangles over a pool of corners, many on
+        /// pixel centres so that edges run exactly through pixel centres and the exact
+        /// test decides, some behind the near plane so that clipped parts are drawn.
+        #[test]
+        fn depth_rasters_match_the_full_raster_bit_for_bit(
+            seed in 0u64..u64::MAX,
+            pool in 3usize..30,
+            count in 1usize..50,
+        ) {
+            let mut state = seed;
+            let mut next = move || {
+                state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+                let mut z = state;
+                z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+                z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+                z ^ (z >> 31)
+            };
+            let (w, h) = (37u32, 23u32);
+            // Focal length 1 and depths that are powers of two: a corner on a pixel
+            // centre projects onto it exactly.
+            let positions: Vec<Point3<f64>> = (0..pool)
+                .map(|_| {
+                    let r = next();
+                    let z: f64 = [0.5, 1.0, 2.0, 4.0, -0.5][(r % 5) as usize];
+                    let (px, py) = if r & 8 == 0 {
+                        (((r >> 8) % 45) as f64 - 3.5, ((r >> 20) % 30) as f64 - 2.5)
+                    } else {
+                        let u = ((r >> 8) & 0xffff) as f64 / 65536.0;
+                        let v = ((r >> 24) & 0xffff) as f64 / 65536.0;
+                        (u * 45.0 - 4.0, v * 30.0 - 3.0)
+                    };
+                    Point3::new(px * z.abs(), py * z.abs(), z)
+                })
+                .collect();
+            let triangles: Vec<[u32; 3]> = (0..count)
+                .map(|_| {
+                    let r = next();
+                    [r, r >> 16, r >> 32].map(|k| (k % pool as u64) as u32)
+                })
+                .collect();
+            let view = View {
+                rotation: Matrix3::identity(),
+                translation: Vector3::zeros(),
+                focal_px: 1.0,
+                principal: [0.0, 0.0],
+                width: w,
+                height: h,
+            };
+            let full = rasterize(&positions, &triangles, &view, false).unwrap();
+            let depth = rasterize_depth(&positions, &triangles, &view, false, true).unwrap();
+            let only = rasterize_depth(&positions, &triangles, &view, false, false).unwrap();
+            for y in 0..h {
+                for x in 0..w {
+                    let i = (y * w + x) as usize;
+                    proptest::prop_assert_eq!(depth.depth_at(x, y).to_bits(), full.depth[i].to_bits());
+                    proptest::prop_assert_eq!(only.depth_at(x, y).to_bits(), full.depth[i].to_bits());
+                    proptest::prop_assert_eq!(depth.triangle_at(x, y), full.triangle[i]);
+                }
+            }
+        }
+
         /// The band-wise limits equal the rule evaluated pixel by pixel: the largest and
         /// smallest depth of the 3×3 block clipped to the rectangle, infinite where it
         /// holds an empty pixel; on rectangles of any shape (one row, one column, band
