@@ -1,6 +1,7 @@
 //! Benchmarks of the foundation's hot paths: decoding the built-in template, importing
 //! real meshes (ICT OBJ, a 1.1 MB ASE), writing the template GLB, the camera solve, the
-//! z-buffer of one view and texture fusion.
+//! z-buffer of one view and texture fusion (from scratch, and on a prepared atlas as
+//! `facefit fit` runs it).
 //!
 //! Run: `cargo bench --bench core` (criterion; reports under target/criterion/).
 
@@ -231,6 +232,36 @@ fn benches(c: &mut Criterion) {
             })
         });
     }
+    // As `facefit fit` fuses: on the template's atlas rasterised once per process at
+    // the texture size (facefit_core::fit keeps it), not per fit.
+    let prepared = facefit_core::texture::PreparedAtlas::template(
+        &t.mesh,
+        facefit_core::texture::skin_triangles(&t),
+        config.size,
+    )
+    .unwrap();
+    c.bench_function("texture/fuse_5_views_1600x1200_to_2048_prepared", |b| {
+        b.iter(|| {
+            facefit_core::texture::fuse_prepared(
+                &t.mesh.positions,
+                &t.mesh,
+                &prepared,
+                black_box(&views),
+                &config,
+            )
+            .unwrap()
+        })
+    });
+    c.bench_function("texture/prepare_atlas_2048", |b| {
+        b.iter(|| {
+            facefit_core::texture::PreparedAtlas::template(
+                &t.mesh,
+                facefit_core::texture::skin_triangles(&t),
+                black_box(config.size),
+            )
+            .unwrap()
+        })
+    });
 }
 
 /// Five 1600×1200 photos of the template (yaw 0, ±45°, ±90°): the skin shows a

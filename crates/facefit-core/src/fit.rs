@@ -16,6 +16,7 @@
 //! The GLB (stage 5) is written by [`Fit::glb`] once the caller has encoded the texture
 //! in the format it wants. Nothing here reads files or blocks on anything but the CPU.
 
+use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Instant;
 
 use nalgebra::{Point2, Vector3};
@@ -30,7 +31,7 @@ use crate::multiview::{
 };
 use crate::photo::{LinearRgb, SrgbImage};
 use crate::template::{self, PackError, Template};
-use crate::texture::{self, Fused, TextureConfig, TextureError, UvMode, ViewImage};
+use crate::texture::{self, Fused, PreparedAtlas, TextureConfig, TextureError, UvMode, ViewImage};
 
 /// One photo of the subject with its landmarks.
 #[derive(Debug, Clone, Copy)]
@@ -133,6 +134,24 @@ impl FitError {
     }
 }
 
+/// The built-in template's skin atlas prepared at `size` (`template` is the built-in
+/// one, from [`deform::default_prepared`]). The last size asked for is kept, so a process
+/// that fits at one texture size rasterises the template's UVs once, not per fit.
+fn default_atlas(template: &Template, size: u32) -> Result<Arc<PreparedAtlas>, TextureError> {
+    static LAST: Mutex<Option<Arc<PreparedAtlas>>> = Mutex::new(None);
+    let mut last = LAST.lock().unwrap_or_else(PoisonError::into_inner);
+    if let Some(prepared) = last.as_ref().filter(|p| p.size() == size) {
+        return Ok(Arc::clone(prepared));
+    }
+    let prepared = Arc::new(PreparedAtlas::template(
+        &template.mesh,
+        texture::skin_triangles(template),
+        size,
+    )?);
+    *last = Some(Arc::clone(&prepared));
+    Ok(prepared)
+}
+
 /// A finished fit.
 #[derive(Debug)]
 pub struct Fit {
@@ -233,13 +252,22 @@ pub fn fit(
             })
         })
         .collect();
-    let fused = texture::fuse(
-        &head.mesh.positions,
-        &head.mesh,
-        texture::skin_triangles(template),
-        &images,
-        &options.texture,
-    )?;
+    let fused = match options.texture.uv {
+        UvMode::Template => texture::fuse_prepared(
+            &head.mesh.positions,
+            &head.mesh,
+            &*default_atlas(template, options.texture.size)?,
+            &images,
+            &options.texture,
+        )?,
+        UvMode::Cylindrical => texture::fuse(
+            &head.mesh.positions,
+            &head.mesh,
+            texture::skin_triangles(template),
+            &images,
+            &options.texture,
+        )?,
+    };
     if options.texture.uv == UvMode::Cylindrical {
         with_atlas(&mut head.mesh, &fused.atlas);
     }

@@ -16,8 +16,8 @@ use facefit_core::photo::{BitDepth, LinearRgb, SrgbImage};
 use facefit_core::raster::{Raster, View, rasterize, sample_bilinear};
 use facefit_core::template::{self, PartKind, Template};
 use facefit_core::texture::{
-    Fused, TextureConfig, TextureError, TextureWarning, UvAtlas, UvMode, ViewImage, fuse,
-    skin_triangles,
+    Fused, PreparedAtlas, TextureConfig, TextureError, TextureWarning, UvAtlas, UvMode, ViewImage,
+    fuse, fuse_prepared, skin_triangles,
 };
 use nalgebra::{Point3, Vector3};
 
@@ -959,4 +959,48 @@ fn fuse_is_identical_on_one_and_two_threads() {
     assert!(same, "the texture depends on the number of threads");
     assert_eq!(one.provenance, two.provenance);
     assert_eq!(one.warnings, two.warnings);
+}
+
+/// A prepared atlas gives the texture `fuse` gives, bit for bit, and is refused for
+/// another texture size or a mesh with other UVs.
+#[test]
+fn a_prepared_atlas_fuses_as_fuse_does() {
+    let views = view_images(photos());
+    let t = template();
+    let config = TextureConfig::with_size(SIZE);
+    let prepared = PreparedAtlas::template(&t.mesh, skin_triangles(t), SIZE).unwrap();
+    assert_eq!(prepared.size(), SIZE);
+    let direct = fuse(
+        &t.mesh.positions,
+        &t.mesh,
+        skin_triangles(t),
+        &views,
+        &config,
+    )
+    .unwrap();
+    let from_prepared =
+        fuse_prepared(&t.mesh.positions, &t.mesh, &prepared, &views, &config).unwrap();
+    let same = direct
+        .texture
+        .pixels
+        .iter()
+        .zip(&from_prepared.texture.pixels)
+        .all(|(a, b)| a.map(f32::to_bits) == b.map(f32::to_bits));
+    assert!(same, "a prepared atlas changes the texture");
+    assert_eq!(direct.provenance, from_prepared.provenance);
+    assert_eq!(direct.warnings, from_prepared.warnings);
+    assert_eq!(direct.atlas, from_prepared.atlas);
+
+    let other_size = TextureConfig::with_size(2 * SIZE);
+    let err =
+        fuse_prepared(&t.mesh.positions, &t.mesh, &prepared, &views, &other_size).unwrap_err();
+    assert!(matches!(err, TextureError::PreparedMismatch(_)), "{err}");
+    let mut moved = t.mesh.clone();
+    if let Some(uvs) = moved.uvs.as_mut() {
+        uvs[7][0] += 0.01;
+    }
+    let err = fuse_prepared(&t.mesh.positions, &moved, &prepared, &views, &config).unwrap_err();
+    assert!(matches!(err, TextureError::PreparedMismatch(_)), "{err}");
+    let err = PreparedAtlas::template(&t.mesh, skin_triangles(t), 1000).unwrap_err();
+    assert!(matches!(err, TextureError::BadSize { size: 1000 }), "{err}");
 }

@@ -286,32 +286,46 @@ fn split_rows<'s, T>(
     out
 }
 
-/// The island texels of `atlas` at `size`², their grid, and the surface's affine maps
-/// over each raster triangle.
-fn texels(
-    atlas: &UvAtlas,
-    surface: &Surface<'_>,
-    size: u32,
-) -> Result<(TexelMap, Grid, Vec<TexelPlane>), TextureError> {
-    let map = atlas::rasterize_atlas(atlas, size)?;
-    let n = size as usize;
+/// The island texels of an atlas at a texture size and at half of it, the two
+/// resolutions of the fusion. They depend on the atlas alone, so a template's can be
+/// kept and shared by every fit on it ([`super::PreparedAtlas`]).
+pub(super) struct TexelMaps {
+    pub full: TexelMap,
+    pub half: TexelMap,
+}
+
+impl TexelMaps {
+    pub(super) fn new(atlas: &UvAtlas, size: u32) -> Result<TexelMaps, TextureError> {
+        let (full, half) = rayon::join(
+            || atlas::rasterize_atlas(atlas, size),
+            || atlas::rasterize_atlas(atlas, size / 2),
+        );
+        Ok(TexelMaps {
+            full: full?,
+            half: half?,
+        })
+    }
+}
+
+/// The grid of `map`, and the surface's affine maps over each of its raster triangles.
+fn texels(map: &TexelMap, atlas: &UvAtlas, surface: &Surface<'_>) -> (Grid, Vec<TexelPlane>) {
     let grid = Grid {
-        width: n,
-        height: n,
+        width: map.size,
+        height: map.size,
         wrap_x: atlas.wrap_u,
     };
     let planes = map
         .raster
-        .iter()
+        .par_iter()
         .map(|&(t, q)| surface.plane(t, q))
         .collect();
-    Ok((map, grid, planes))
+    (grid, planes)
 }
 
 /// The state of one fusion.
 pub(super) struct Fusion<'a> {
-    atlas: UvAtlas,
-    map: TexelMap,
+    atlas: &'a UvAtlas,
+    map: &'a TexelMap,
     grid: Grid,
     surface: Surface<'a>,
     planes: Vec<TexelPlane>,
@@ -326,15 +340,18 @@ pub(super) struct Fusion<'a> {
 }
 
 impl<'a> Fusion<'a> {
+    /// The fusion at `config.size` of the texels `map` of `atlas`.
     pub(super) fn new(
         positions: &'a [Point3<f64>],
         mesh: &Mesh,
-        atlas: UvAtlas,
+        atlas: &'a UvAtlas,
+        map: &'a TexelMap,
         views: &[ViewImage<'a>],
         config: &TextureConfig,
     ) -> Result<Fusion<'a>, TextureError> {
-        let surface = Surface::new(positions, &atlas);
-        let (map, grid, planes) = texels(&atlas, &surface, config.size)?;
+        debug_assert_eq!(map.size, config.size as usize);
+        let surface = Surface::new(positions, atlas);
+        let (grid, planes) = texels(map, atlas, &surface);
         let occluders = mesh.position_triangles();
         let mut textured = vec![false; occluders.len()];
         for &t in &atlas.source_triangle {
@@ -539,7 +556,7 @@ impl<'a> Fusion<'a> {
         let k_views = self.views.len();
         let back = self.back_faces();
         let mut valid = vec![0u16; self.map.len() * k_views];
-        let partial: Vec<Vec<usize>> = split_rows(&self.map, &mut valid, CHUNK_ROWS, k_views)
+        let partial: Vec<Vec<usize>> = split_rows(self.map, &mut valid, CHUNK_ROWS, k_views)
             .into_par_iter()
             .map(|(y0, valid)| {
                 let mut counts = vec![0usize; k_views];
@@ -589,7 +606,7 @@ impl<'a> Fusion<'a> {
             .iter_mut()
             .enumerate()
             .flat_map(|(k, f)| {
-                split_rows(&self.map, f, FEATHER_ROWS, 1)
+                split_rows(self.map, f, FEATHER_ROWS, 1)
                     .into_iter()
                     .map(move |(y0, piece)| (k, y0, piece))
             })
@@ -661,17 +678,18 @@ impl<'a> Fusion<'a> {
     }
 
     /// The same fusion at half the texture size (half the feather width in texels, one
-    /// band fewer), on the same surface, views and cameras.
-    fn half(&self) -> Result<Fusion<'a>, TextureError> {
+    /// band fewer) on the texels `map`, on the same surface, views and cameras.
+    fn half(&self, map: &'a TexelMap) -> Fusion<'a> {
         let config = TextureConfig {
             size: self.config.size / 2,
             feather_texels: self.config.feather_texels / 2.0,
             bands: Some(self.config.bands().saturating_sub(1).max(1)),
             ..self.config
         };
-        let (map, grid, planes) = texels(&self.atlas, &self.surface, config.size)?;
-        Ok(Fusion {
-            atlas: self.atlas.clone(),
+        debug_assert_eq!(map.size, config.size as usize);
+        let (grid, planes) = texels(map, self.atlas, &self.surface);
+        Fusion {
+            atlas: self.atlas,
             map,
             grid,
             surface: self.surface.clone(),
@@ -682,16 +700,17 @@ impl<'a> Fusion<'a> {
             textured: Vec::new(),
             positions: self.positions,
             config,
-        })
+        }
     }
 
     /// The fusion in two resolutions. The multiband blend runs on a texture of half the
     /// size ([`Fusion::coarse`]); the full-size texture is the plain weighted blend of the
     /// photos at full resolution plus the half-size blend's difference to its own plain
     /// blend, upsampled ([`Fusion::fine`]).
-    pub(super) fn run(self) -> Result<Fused, TextureError> {
+    /// `half` holds the texels at half the size.
+    pub(super) fn run(self, half: &'a TexelMap) -> Result<Fused, TextureError> {
         let maps = self.depth_maps()?;
-        let coarse = self.half()?.coarse(&maps)?;
+        let coarse = self.half(half).coarse(&maps)?;
         self.fine(&maps, coarse)
     }
 
@@ -731,9 +750,9 @@ impl<'a> Fusion<'a> {
         let lattice = (n / GAIN_LATTICE).max(1);
         let mut view_pieces: Vec<_> = shares
             .iter_mut()
-            .map(|s| split_rows(&self.map, s, CHUNK_ROWS, 1).into_iter())
+            .map(|s| split_rows(self.map, s, CHUNK_ROWS, 1).into_iter())
             .collect();
-        let jobs: Vec<SharesJob<'_>> = split_rows(&self.map, &mut seen, CHUNK_ROWS, 1)
+        let jobs: Vec<SharesJob<'_>> = split_rows(self.map, &mut seen, CHUNK_ROWS, 1)
             .into_iter()
             .map(|(y0, seen)| {
                 let views = view_pieces
@@ -827,9 +846,9 @@ impl<'a> Fusion<'a> {
             }
             let gain = gains[k];
             let share = &shares[k];
-            split_rows(&self.map, &mut blend.view, CHUNK_ROWS, 1)
+            split_rows(self.map, &mut blend.view, CHUNK_ROWS, 1)
                 .into_par_iter()
-                .zip(split_rows(&self.map, &mut plain, CHUNK_ROWS, 1))
+                .zip(split_rows(self.map, &mut plain, CHUNK_ROWS, 1))
                 .for_each(|((y0, cur), (_, plain))| {
                     let base = self.map.row_start[y0] as usize;
                     for y in y0..(y0 + CHUNK_ROWS).min(n) {
@@ -856,10 +875,10 @@ impl<'a> Fusion<'a> {
                         }
                     }
                 });
-            blend.add(&self.map, share);
+            blend.add(self.map, share);
         }
         drop(shares);
-        let mut texture = blend.collapse(&self.map, &seen);
+        let mut texture = blend.collapse(self.map, &seen);
 
         // The correction, multiband minus plain, and both filled by push-pull.
         let mut correction = vec![[0.0f32; 3]; len];
@@ -1095,7 +1114,7 @@ impl<'a> Fusion<'a> {
                 height: size,
                 pixels: texture,
             },
-            atlas: self.atlas,
+            atlas: self.atlas.clone(),
             provenance: Provenance {
                 views: contributions,
                 island_share,

@@ -406,6 +406,8 @@ pub enum TextureError {
     NothingSeen,
     #[error(transparent)]
     Raster(#[from] RasterError),
+    #[error("prepared atlas: {0}")]
+    PreparedMismatch(&'static str),
 }
 
 /// The skin triangles of a template ([`PartKind::Skin`] parts), as the `textured`
@@ -435,13 +437,7 @@ pub fn fuse(
     config.check()?;
     check_mesh(positions, mesh, config.uv)?;
     check_views(views)?;
-    let selected: Vec<u32> = (0..mesh.triangles.len())
-        .filter(|&t| textured(t))
-        .map(|t| t as u32) // fewer than u32::MAX triangles, checked above
-        .collect();
-    if selected.is_empty() {
-        return Err(TextureError::NothingToTexture);
-    }
+    let selected = selected_triangles(mesh, textured)?;
     let atlas = match config.uv {
         UvMode::Template => {
             let uvs = mesh.uvs.as_deref().ok_or(TextureError::NoUvs)?;
@@ -449,7 +445,108 @@ pub fn fuse(
         }
         UvMode::Cylindrical => atlas::cylindrical_atlas(positions, mesh, &selected),
     };
-    fusion::Fusion::new(positions, mesh, atlas, views, config)?.run()
+    let maps = fusion::TexelMaps::new(&atlas, config.size)?;
+    fusion::Fusion::new(positions, mesh, &atlas, &maps.full, views, config)?.run(&maps.half)
+}
+
+/// The indices of the triangles `textured` selects; at least one.
+fn selected_triangles(
+    mesh: &Mesh,
+    textured: impl Fn(usize) -> bool,
+) -> Result<Vec<u32>, TextureError> {
+    let selected: Vec<u32> = (0..mesh.triangles.len())
+        .filter(|&t| textured(t))
+        .map(|t| t as u32) // fewer than u32::MAX triangles, checked by check_mesh
+        .collect();
+    if selected.is_empty() {
+        return Err(TextureError::NothingToTexture);
+    }
+    Ok(selected)
+}
+
+/// A mesh's own UV atlas ([`UvMode::Template`]) rasterised into island texels at one
+/// texture size and at half of it, as [`fuse`] does first. It depends on the UVs and the
+/// textured triangles alone, not on the positions: a template's is computed once and
+/// serves every fit on it at that size ([`fuse_prepared`]).
+pub struct PreparedAtlas {
+    atlas: UvAtlas,
+    size: u32,
+    maps: fusion::TexelMaps,
+}
+
+impl fmt::Debug for PreparedAtlas {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("PreparedAtlas")
+            .field("size", &self.size)
+            .field("triangles", &self.atlas.triangles.len())
+            .field("island_texels", &self.maps.full.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl PreparedAtlas {
+    /// The atlas of `mesh`'s UVs over the triangles `textured` selects, at `size`².
+    pub fn template(
+        mesh: &Mesh,
+        textured: impl Fn(usize) -> bool,
+        size: u32,
+    ) -> Result<PreparedAtlas, TextureError> {
+        TextureConfig {
+            size,
+            ..TextureConfig::default()
+        }
+        .check()?;
+        check_mesh(&mesh.positions, mesh, UvMode::Template)?;
+        let selected = selected_triangles(mesh, textured)?;
+        let uvs = mesh.uvs.as_deref().ok_or(TextureError::NoUvs)?;
+        let atlas = UvAtlas::template(mesh, uvs, &selected);
+        let maps = fusion::TexelMaps::new(&atlas, size)?;
+        Ok(PreparedAtlas { atlas, size, maps })
+    }
+
+    /// The texture size it was prepared at.
+    pub fn size(&self) -> u32 {
+        self.size
+    }
+
+    /// Whether it was prepared on `mesh`'s UVs and triangles.
+    fn fits(&self, mesh: &Mesh) -> bool {
+        let a = &self.atlas;
+        mesh.uvs.as_deref() == Some(&a.uvs[..])
+            && mesh.vertex_position == a.vertex_position
+            && a.source_triangle
+                .iter()
+                .zip(&a.triangles)
+                .all(|(&t, tri)| mesh.triangles.get(t as usize) == Some(tri))
+    }
+}
+
+/// [`fuse`] in [`UvMode::Template`] on an atlas prepared for `mesh` at `config.size`, so
+/// that the atlas is not rasterised again: the same result as `fuse` with the textured
+/// triangles the atlas was prepared with.
+pub fn fuse_prepared(
+    positions: &[Point3<f64>],
+    mesh: &Mesh,
+    prepared: &PreparedAtlas,
+    views: &[ViewImage<'_>],
+    config: &TextureConfig,
+) -> Result<Fused, TextureError> {
+    config.check()?;
+    if config.uv != UvMode::Template || config.size != prepared.size {
+        return Err(TextureError::PreparedMismatch(
+            "the atlas was prepared for the template UVs at another texture size",
+        ));
+    }
+    check_mesh(positions, mesh, UvMode::Template)?;
+    check_views(views)?;
+    if !prepared.fits(mesh) {
+        return Err(TextureError::PreparedMismatch(
+            "the mesh's UVs or triangles are not those the atlas was prepared on",
+        ));
+    }
+    let maps = &prepared.maps;
+    fusion::Fusion::new(positions, mesh, &prepared.atlas, &maps.full, views, config)?
+        .run(&maps.half)
 }
 
 fn check_mesh(positions: &[Point3<f64>], mesh: &Mesh, uv: UvMode) -> Result<(), TextureError> {
