@@ -124,6 +124,10 @@ def main():
 
     print(f"one view at {size}²: eos {t_eos * 1e3:9.2f} ms (best of {repeats})   "
           f"facefit {t_ff * 1e3:7.2f} ms (best of 20)   ratio {t_eos / t_ff:7.1f}x")
+    t_prepared = data.get("facefit_prepared_seconds")
+    if t_prepared:
+        print(f"  facefit on the template's prepared atlas (as `facefit fit` runs): "
+              f"{t_prepared * 1e3:7.2f} ms   ratio {t_eos / t_prepared:7.1f}x")
     return 0
 
 

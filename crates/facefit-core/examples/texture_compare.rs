@@ -3,7 +3,8 @@
 //! (render vertices, UVs, triangles), one 1600×1200 photo of it from the front (the skin
 //! shows a procedural texture over its UVs, every other part a flat colour, unlit, as in
 //! the criterion benchmark), the pinhole camera, and facefit's best time for fusing that
-//! one view into a 512² texture, plus the texture itself.
+//! one view into a 512² texture (from scratch, and on the template's atlas prepared once as
+//! `facefit fit` fuses), plus the texture itself.
 //!
 //! Run: `cargo run --release -p facefit-core --example texture_compare [OUT_DIR]`
 //! (default `target/texture_compare/`), then `python3 benches/compare/eos_texture.py`.
@@ -16,7 +17,9 @@ use std::time::Instant;
 use facefit_core::camera::Camera;
 use facefit_core::photo::{BitDepth, LinearRgb, SrgbImage};
 use facefit_core::raster::{View, rasterize, sample_bilinear};
-use facefit_core::texture::{TextureConfig, ViewImage, fuse, skin_triangles};
+use facefit_core::texture::{
+    PreparedAtlas, TextureConfig, ViewImage, fuse, fuse_prepared, skin_triangles,
+};
 
 const WIDTH: u32 = 1600;
 const HEIGHT: u32 = 1200;
@@ -112,6 +115,15 @@ fn main() {
         seconds * 1e3,
         100.0 * fused.provenance.seen_share
     );
+    // As `facefit fit` runs it: on the template's atlas rasterised once (not timed).
+    let prepared = PreparedAtlas::template(m, skin_triangles(&t), SIZE).expect("atlas");
+    let (prepared_seconds, _) = best_of(20, || {
+        fuse_prepared(&m.positions, m, &prepared, &views, &config).expect("fuse")
+    });
+    eprintln!(
+        "facefit: the same on a prepared atlas in {:.2} ms (best of 20)",
+        prepared_seconds * 1e3
+    );
 
     // The skin as its own mesh over the render vertices it uses.
     let mut index = vec![u32::MAX; m.vertex_count()];
@@ -164,6 +176,7 @@ fn main() {
             "principal": camera.principal,
         },
         "facefit_seconds": seconds,
+        "facefit_prepared_seconds": prepared_seconds,
         "facefit_seen": seen,
     });
     std::fs::write(
