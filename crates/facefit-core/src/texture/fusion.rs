@@ -456,31 +456,34 @@ impl<'a> Fusion<'a> {
             height: depth.h as usize,
             wrap_x: false,
         };
-        let mut distance = Vec::new();
-        let mut scratch = Vec::new();
-        // The outline's edge pixels show nothing; the parts' show a triangle that is not
-        // skin.
-        for (margin, background) in [(outline, true), (parts, false)] {
+        // The distances to the edge pixels within `margin` (None without a margin): the
+        // outline's edge pixels show nothing, the parts' show a triangle that is not
+        // skin. The two are independent, so they are taken side by side.
+        let near = |margin: f32, background: bool| -> Option<Vec<f32>> {
             if margin <= 0.0 {
-                continue;
+                return None;
             }
             let edge = |t: u32| match t {
                 Raster::EMPTY => background,
                 t => !background && self.textured.get(t as usize) != Some(&true),
             };
-            distance.clear();
-            distance.extend(
-                depth
-                    .triangle
-                    .iter()
-                    .map(|&t| if edge(t) { 0.0 } else { f32::INFINITY }),
-            );
+            let mut distance: Vec<f32> = depth
+                .triangle
+                .iter()
+                .map(|&t| if edge(t) { 0.0 } else { f32::INFINITY })
+                .collect();
             let reach = margin.ceil() as usize + 1;
-            grid::chamfer_in_place(grid, &mut distance, reach, &mut scratch);
-            // The map covers the z-buffer's rectangle, pixel for pixel.
-            for (limit, d) in visibility.limit.iter_mut().zip(&distance) {
-                if *d < margin {
-                    *limit = 0.0;
+            grid::chamfer_in_place(grid, &mut distance, reach, &mut Vec::new());
+            Some(distance)
+        };
+        let (to_outline, to_parts) = rayon::join(|| near(outline, true), || near(parts, false));
+        // The map covers the z-buffer's rectangle, pixel for pixel.
+        for (distance, margin) in [(to_outline, outline), (to_parts, parts)] {
+            if let Some(distance) = distance {
+                for (limit, d) in visibility.limit.iter_mut().zip(&distance) {
+                    if *d < margin {
+                        *limit = 0.0;
+                    }
                 }
             }
         }
