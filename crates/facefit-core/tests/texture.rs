@@ -924,6 +924,15 @@ fn fuse_at_2048_in_release() {
     assert!(texel_psnr >= 28.0);
 }
 
+/// Whether two fused textures hold the same bits texel for texel (over the shorter).
+fn same_texture(a: &Fused, b: &Fused) -> bool {
+    a.texture
+        .pixels
+        .iter()
+        .zip(&b.texture.pixels)
+        .all(|(p, q)| p.map(f32::to_bits) == q.map(f32::to_bits))
+}
+
 /// The fusion is the same bit for bit whatever the number of threads: work is split over
 /// rows and views in fixed chunks and reduced in a fixed order.
 #[test]
@@ -950,13 +959,10 @@ fn fuse_is_identical_on_one_and_two_threads() {
     let one = run(1);
     let two = run(2);
     assert_eq!(one.texture.pixels.len(), two.texture.pixels.len());
-    let same = one
-        .texture
-        .pixels
-        .iter()
-        .zip(&two.texture.pixels)
-        .all(|(a, b)| a.map(f32::to_bits) == b.map(f32::to_bits));
-    assert!(same, "the texture depends on the number of threads");
+    assert!(
+        same_texture(&one, &two),
+        "the texture depends on the number of threads"
+    );
     assert_eq!(one.provenance, two.provenance);
     assert_eq!(one.warnings, two.warnings);
 }
@@ -980,13 +986,10 @@ fn a_prepared_atlas_fuses_as_fuse_does() {
     .unwrap();
     let from_prepared =
         fuse_prepared(&t.mesh.positions, &t.mesh, &prepared, &views, &config).unwrap();
-    let same = direct
-        .texture
-        .pixels
-        .iter()
-        .zip(&from_prepared.texture.pixels)
-        .all(|(a, b)| a.map(f32::to_bits) == b.map(f32::to_bits));
-    assert!(same, "a prepared atlas changes the texture");
+    assert!(
+        same_texture(&direct, &from_prepared),
+        "a prepared atlas changes the texture"
+    );
     assert_eq!(direct.provenance, from_prepared.provenance);
     assert_eq!(direct.warnings, from_prepared.warnings);
     assert_eq!(direct.atlas, from_prepared.atlas);
