@@ -285,7 +285,8 @@ fn psnr(a: &[[f32; 3]], b: &[[f32; 3]], mask: impl Fn(usize) -> bool) -> f64 {
 /// Mean absolute change of the error (fused − known) between neighbouring seen texels,
 /// across the boundaries between dominant-view regions and elsewhere.
 fn seam_metric(fused: &Fused, known: &LinearRgb) -> (f64, f64) {
-    let n = SIZE as usize;
+    let n = fused.texture.width as usize;
+    assert_eq!(known.width, fused.texture.width);
     let d = &fused.provenance.dominant;
     let err = |i: usize| -> [f64; 3] {
         std::array::from_fn(|c| {
@@ -920,8 +921,15 @@ fn fuse_at_2048_in_release() {
     for v in &fused.provenance.views {
         println!("  {:9} footprint {:.2} px", v.name, v.texel_footprint_px);
     }
+    // At 2048² the coarse fusion runs at a quarter of the size, so the two finest bands
+    // are blended with the full-size weights: the error's step across the boundaries
+    // between the views' regions stays within a few times its step inside them (2.6×
+    // with a half-size coarse fusion, 3.2× with the quarter-size one).
+    let (across, within) = seam_metric(&fused, &truth);
+    println!("2048² seam metric (across / within dominant regions): {across:.5}/{within:.5}");
     save_png("fused_2048.png", &fused.texture);
     assert!(texel_psnr >= 28.0);
+    assert!(across < 4.0 * within, "{across} vs {within}");
 }
 
 /// Whether two fused textures hold the same bits texel for texel (over the shorter).

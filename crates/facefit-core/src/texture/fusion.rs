@@ -131,8 +131,8 @@ impl TexelPlane {
     }
 }
 
-/// The half-size feathers are stored in groups of this many views per texel, so the
-/// full-size pass interpolates a group's at once.
+/// The coarse fusion's feathers are stored in groups of this many views per texel, so
+/// the full-size pass interpolates a group's at once.
 const FEATHER_LANES: usize = 8;
 
 /// Rows of texels per parallel work item; fixed, so that sums over texels are reduced in
@@ -286,23 +286,44 @@ fn split_rows<'s, T>(
     out
 }
 
-/// The island texels of an atlas at a texture size and at half of it, the two
-/// resolutions of the fusion. They depend on the atlas alone, so a template's can be
-/// kept and shared by every fit on it ([`super::PreparedAtlas`]).
+/// The smallest side of the coarse fusion's texture where the texture is large enough
+/// to allow it (the gains' lattice, [`GAIN_LATTICE`], is as large).
+const COARSE_MIN: u32 = 512;
+
+/// The side of the coarse fusion's texture for a texture of side `size` (a power of
+/// two): half of it up to 1024², a quarter from 2048² on.
+///
+/// The coarse texture carries the blend's bands from `log2(size / coarse)` on; at a
+/// quarter, the two finest (wavelengths of 2–8 texels) are blended at full size with
+/// the feathered weights themselves, whose ramp (`d_f`, 16 texels by default) is already
+/// wider than those bands' wavelengths, the width the multiband blend would give them.
+/// At 2048² this takes the coarse fusion from 1024² to 512² texels (a quarter of the
+/// work) for the same texel PSNR (41.76 dB against 41.77); the mean step of the error
+/// across the views' boundaries grows from 0.16 to 0.21 of an 8-bit sRGB step at
+/// mid-grey (both measured by the test `fuse_at_2048_in_release`). Below 2048² a quarter would leave the coarse texture, which also fills
+/// the holes, under 512², so the texture keeps the half-size one.
+pub(super) fn coarse_size(size: u32) -> u32 {
+    (size / 4).max((size / 2).min(COARSE_MIN))
+}
+
+/// The island texels of an atlas at a texture size and at the coarse fusion's
+/// ([`coarse_size`]), the two resolutions of the fusion. They depend on the atlas alone,
+/// so a template's can be kept and shared by every fit on it
+/// ([`super::PreparedAtlas`]).
 pub(super) struct TexelMaps {
     pub full: TexelMap,
-    pub half: TexelMap,
+    pub coarse: TexelMap,
 }
 
 impl TexelMaps {
     pub(super) fn new(atlas: &UvAtlas, size: u32) -> Result<TexelMaps, TextureError> {
-        let (full, half) = rayon::join(
+        let (full, coarse) = rayon::join(
             || atlas::rasterize_atlas(atlas, size),
-            || atlas::rasterize_atlas(atlas, size / 2),
+            || atlas::rasterize_atlas(atlas, coarse_size(size)),
         );
         Ok(TexelMaps {
             full: full?,
-            half: half?,
+            coarse: coarse?,
         })
     }
 }
@@ -680,16 +701,19 @@ impl<'a> Fusion<'a> {
         feathers
     }
 
-    /// The same fusion at half the texture size (half the feather width in texels, one
-    /// band fewer) on the texels `map`, on the same surface, views and cameras.
-    fn half(&self, map: &'a TexelMap) -> Fusion<'a> {
+    /// The same fusion on the texels `map` of the smaller texture of [`coarse_size`], on
+    /// the same surface, views and cameras: the feather width in texels and the number
+    /// of bands scaled down with the size (by 2: one band fewer; by 4: two).
+    fn coarse_fusion(&self, map: &'a TexelMap) -> Fusion<'a> {
+        let size = coarse_size(self.config.size);
+        let factor = self.config.size / size;
         let config = TextureConfig {
-            size: self.config.size / 2,
-            feather_texels: self.config.feather_texels / 2.0,
-            bands: Some(self.config.bands().saturating_sub(1).max(1)),
+            size,
+            feather_texels: self.config.feather_texels / factor as f32,
+            bands: Some(self.config.bands().saturating_sub(factor.ilog2()).max(1)),
             ..self.config
         };
-        debug_assert_eq!(map.size, config.size as usize);
+        debug_assert_eq!(map.size, size as usize);
         let (grid, planes) = texels(map, self.atlas, &self.surface);
         Fusion {
             atlas: self.atlas,
@@ -706,14 +730,14 @@ impl<'a> Fusion<'a> {
         }
     }
 
-    /// The fusion in two resolutions. The multiband blend runs on a texture of half the
-    /// size ([`Fusion::coarse`]); the full-size texture is the plain weighted blend of the
-    /// photos at full resolution plus the half-size blend's difference to its own plain
-    /// blend, upsampled ([`Fusion::fine`]).
-    /// `half` holds the texels at half the size.
-    pub(super) fn run(self, half: &'a TexelMap) -> Result<Fused, TextureError> {
+    /// The fusion in two resolutions. The multiband blend runs on a smaller texture
+    /// ([`coarse_size`], [`Fusion::coarse`]); the full-size texture is the plain weighted
+    /// blend of the photos at full resolution plus the coarse blend's difference to its
+    /// own plain blend, upsampled ([`Fusion::fine`]).
+    /// `coarse` holds the texels of the smaller texture.
+    pub(super) fn run(self, coarse: &'a TexelMap) -> Result<Fused, TextureError> {
         let maps = self.depth_maps()?;
-        let coarse = self.half(half).coarse(&maps)?;
+        let coarse = self.coarse_fusion(coarse).coarse(&maps)?;
         self.fine(&maps, coarse)
     }
 
@@ -910,17 +934,19 @@ impl<'a> Fusion<'a> {
 
     /// The full-size texture (steps 2, 3, 6 at full resolution): per texel the plain
     /// blend `Σ w_k T_k / Σ w_k` of the valid views, with `w_k = c_k^β · F̂_k` where the
-    /// feather `F̂_k` is interpolated from the half-size fusion's, plus that fusion's
+    /// feather `F̂_k` is interpolated from the coarse fusion's, plus that fusion's
     /// correction (multiband minus plain), interpolated; holes and everything outside the
-    /// islands take the half-size texture, interpolated; then the gutter is dilated.
+    /// islands take the coarse texture, interpolated; then the gutter is dilated.
     ///
     /// Why this is the multiband blend: its finest band is `Σ w_k (T_k − E G_k) / Σ w_k`
     /// with `G_k` the view's next Gaussian level and `E` the expansion, so the blend is
-    /// `Σ w_k T_k / Σ w_k − Σ w_k E G_k / Σ w_k + E(coarser bands)`; the half-size fusion
+    /// `Σ w_k T_k / Σ w_k − Σ w_k E G_k / Σ w_k + E(coarser bands)`; a half-size fusion
     /// gives the last two terms as its blend minus its own plain blend of the `G_k`
     /// (with the shares interpolated in place of the full ones: the feathers make them
-    /// smooth over `d_f` texels). With one view everywhere the correction is 0 and the
-    /// texture is the view's.
+    /// smooth over `d_f` texels). A quarter-size one is the same step taken twice: the
+    /// half-size blend is its plain blend plus the quarter-size correction, so the two
+    /// finest bands are blended with the full-size weights. With one view everywhere the
+    /// correction is 0 and the texture is the view's.
     fn fine(self, maps: &[VisibilityMap], coarse: Coarse) -> Result<Fused, TextureError> {
         let k_views = self.views.len();
         let len = self.grid.len();
@@ -937,7 +963,7 @@ impl<'a> Fusion<'a> {
         let mut in_island = vec![false; len];
         let rows = n * CHUNK_ROWS;
         let groups = k_views.div_ceil(FEATHER_LANES);
-        // The half-size grid's taps at each full-size texel centre, per column and row.
+        // The coarse grid's taps at each full-size texel centre, per column and row.
         let col_taps = grid::Taps::upsampling(coarse.grid, n, true);
         let row_taps = grid::Taps::upsampling(coarse.grid, n, false);
         let partial: Vec<FineSums> = texture
@@ -1130,7 +1156,7 @@ impl<'a> Fusion<'a> {
     }
 }
 
-/// What the half-size fusion hands to the full-size pass, on dense grids of half the
+/// What the coarse fusion hands to the full-size pass, on dense grids of the coarse
 /// texture's size.
 struct Coarse {
     grid: Grid,

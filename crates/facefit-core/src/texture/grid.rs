@@ -225,13 +225,16 @@ impl Taps {
         Taps::from_axes(grid, y, x)
     }
 
-    /// Per column (or row) of a grid twice as large in each direction, the taps on
-    /// `coarse` of its texel centre: fine texel `i` sits at coarse coordinate
-    /// `(i + 0.5)/2 − 0.5`.
+    /// Per column (or row) of a grid `fine_len` texels across (a whole multiple of
+    /// `coarse`'s), the taps on `coarse` of its texel centre: with the ratio `r`, fine
+    /// texel `i` sits at coarse coordinate `(i + 0.5)/r − 0.5`.
     pub fn upsampling(coarse: Grid, fine_len: usize, columns: bool) -> Vec<AxisTaps> {
+        let across = if columns { coarse.width } else { coarse.height };
+        debug_assert!(across > 0 && fine_len.is_multiple_of(across));
+        let ratio = fine_len as f64 / across as f64;
         (0..fine_len)
             .map(|i| {
-                let f = (i as f64 + 0.5) / 2.0 - 0.5;
+                let f = (i as f64 + 0.5) / ratio - 0.5;
                 if columns {
                     AxisTaps::at(f, |x| coarse.col(x))
                 } else {

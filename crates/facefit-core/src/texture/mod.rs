@@ -37,9 +37,11 @@
 //!    `size/512`-th in x and y above), so larger textures sample no more photo pixels
 //!    for the gains than a 512² one.
 //! 5. **Multiband blend** (Burt & Adelson 1983, SPEC §6.3), in two resolutions. Steps
-//!    2–4 and the blend proper run on a texture of half the size (the feather width
-//!    halved in texels, one band fewer; the z-buffers of step 2 are shared, as they
-//!    are the photos'). There, per view, the gained samples form a texture `T_k` on its
+//!    2–4 and the blend proper run on a smaller, coarse texture: half the size up to
+//!    1024², a quarter from 2048² on (so never below 512², the gains' lattice), with the
+//!    feather width in texels and the number of bands scaled down alike (one band fewer
+//!    per halving); the z-buffers of step 2 are shared, as they are the photos'. There,
+//!    per view, the gained samples form a texture `T_k` on its
 //!    valid texels (mask `M_k`); its Gaussian pyramid is the normalised convolution
 //!    `G_l = reduce^l(M_k T_k) / reduce^l(M_k)`, defined wherever the view's weight
 //!    reaches at that level (no filling, no dark halos), and its Laplacian bands
@@ -47,20 +49,23 @@
 //!    weight `W̃_k = w_k / Σ w`, band by band, and the pyramid collapsed. Views are added
 //!    one at a time to running numerator/denominator pyramids; the finest level is kept
 //!    on the island texels only. Beside it the plain blend `Σ W̃_k T_k` is summed; the
-//!    **correction** `C` is the half-size multiband blend minus that plain blend.
+//!    **correction** `C` is the coarse multiband blend minus that plain blend.
 //!    At full size every texel takes the plain blend of the photos,
 //!    `Σ w_k T_k / Σ w_k` with `w_k = c_k^β · F̂_k` (the certainty and validity of
 //!    step 2 at full resolution, the feather `F̂_k` interpolated bilinearly from the
-//!    half-size one), plus `C` interpolated bilinearly. This is the multiband blend:
+//!    coarse one), plus `C` interpolated bilinearly. This is the multiband blend:
 //!    its finest band is `Σ w_k (T_k − E G_k) / Σ w_k`, so the blend is
 //!    `Σ w_k T_k / Σ w_k − Σ w_k E G_k / Σ w_k + E(coarser bands)`, and the last two
-//!    terms are what the half-size fusion gives as `C` (with the half-size weights in
-//!    place of the full ones, which the feathers make smooth over `d_f` texels). With
-//!    one view everywhere `C = 0` and the texture is the view's. The full-size pass
+//!    terms are what a half-size fusion gives as `C` (with the half-size weights in
+//!    place of the full ones, which the feathers make smooth over `d_f` texels). A
+//!    quarter-size one takes the same step twice: the two finest bands (wavelengths of
+//!    2–8 texels) are blended with the full-size weights, whose feather ramp is already
+//!    wider than those bands. With one view everywhere `C = 0` and the texture is the
+//!    view's. The full-size pass
 //!    needs no per-view buffer: all views are sampled per texel, only where `F̂_k > 0`.
-//! 6. **Holes and gutter.** At half size, the blend and `C` are filled by push-pull
-//!    from the seen texels. Full-size island texels with `Σ w < 1e-3`
-//!    ([`HOLE_WEIGHT`]) are holes and take the filled half-size blend, interpolated,
+//! 6. **Holes and gutter.** On the coarse texture, the blend and `C` are filled by
+//!    push-pull from the seen texels. Full-size island texels with `Σ w < 1e-3`
+//!    ([`HOLE_WEIGHT`]) are holes and take the filled coarse blend, interpolated,
 //!    as does everything outside the islands (a smooth background); then the islands
 //!    are dilated by `dilate` texels into the gutter (each gutter texel repeats the
 //!    island texel it grew from), so bilinear and mip-mapped lookups at island edges
@@ -70,12 +75,12 @@
 //! z-buffers and visibility limits (per pixel of the head's extent in the photo: 8 B,
 //! and while the margins are found 10 B more for the front triangle, what it shows and
 //! a distance), all views at once; the limits (4 B per pixel) are kept to the end.
-//! Then the half-size fusion (N²/4 texels): at its peak, adding a view to the blend,
-//! per island texel the texel map 6 B, the shares 2K B, the seen flag 1 B, the finest
+//! Then the coarse fusion (N²/4 texels, N²/16 from 2048² on): at its peak, adding a
+//! view to the blend, per island texel the texel map 6 B, the shares 2K B, the seen flag 1 B, the finest
 //! level's running sums 16 B, the view's colour and weight 16 B and the plain blend
 //! 12 B, per texel the interleaved feathers 16·⌈K/8⌉ B, and the coarser levels (about
-//! 18 B per texel of the half-size grid in all); before that, the certainties and
-//! feathers, 4K B per island texel. It hands on, per half-size texel, the feathers, `C`
+//! 18 B per texel of the coarse grid in all); before that, the certainties and
+//! feathers, 4K B per island texel. It hands on, per coarse texel, the feathers, `C`
 //! and the filled blend (16·⌈K/8⌉ + 24 B). The full-size pass holds the texel map
 //! (6 B per island texel), the texture (12 B per texel) and the provenance (2 B per
 //! texel); the dilation adds 2 B per texel. At 2048² with 5 views and s ≈ 0.8 (the
@@ -446,7 +451,7 @@ pub fn fuse(
         UvMode::Cylindrical => atlas::cylindrical_atlas(positions, mesh, &selected),
     };
     let maps = fusion::TexelMaps::new(&atlas, config.size)?;
-    fusion::Fusion::new(positions, mesh, &atlas, &maps.full, views, config)?.run(&maps.half)
+    fusion::Fusion::new(positions, mesh, &atlas, &maps.full, views, config)?.run(&maps.coarse)
 }
 
 /// The indices of the triangles `textured` selects; at least one.
@@ -465,7 +470,7 @@ fn selected_triangles(
 }
 
 /// A mesh's own UV atlas ([`UvMode::Template`]) rasterised into island texels at one
-/// texture size and at half of it, as [`fuse`] does first. It depends on the UVs and the
+/// texture size and at the smaller size of the multiband blend, as [`fuse`] does first. It depends on the UVs and the
 /// textured triangles alone, not on the positions: a template's is computed once and
 /// serves every fit on it at that size ([`fuse_prepared`]).
 pub struct PreparedAtlas {
@@ -546,7 +551,7 @@ pub fn fuse_prepared(
     }
     let maps = &prepared.maps;
     fusion::Fusion::new(positions, mesh, &prepared.atlas, &maps.full, views, config)?
-        .run(&maps.half)
+        .run(&maps.coarse)
 }
 
 fn check_mesh(positions: &[Point3<f64>], mesh: &Mesh, uv: UvMode) -> Result<(), TextureError> {
