@@ -306,6 +306,50 @@ pub(super) fn coarse_size(size: u32) -> u32 {
     (size / 4).max((size / 2).min(COARSE_MIN))
 }
 
+/// Whether the z-buffers of `triangles` may leave out the triangles facing away from the
+/// camera: whether the triangles are wound consistently (each edge two triangles share
+/// runs once each way, none is shared by more) and outwards (positive volume about the
+/// positions' centroid).
+///
+/// On a closed surface so wound, the first surface any line of sight from outside meets
+/// faces the camera (it enters before it can leave), so the nearest depth of every
+/// pixel, and with it every point's visibility, is the same without the back faces; the
+/// z-buffers then draw about half the triangles. An open surface is exact as long as no
+/// line of sight enters through an opening and meets the surface from behind: the
+/// default template's openings are closed off by other parts (the eyes, the mouth's
+/// inside) or face down (the neck), and its fused textures are the same bit for bit
+/// either way. Anything else (mixed or inward winding, edges shared three ways) is drawn
+/// from both sides.
+fn one_sided(positions: &[Point3<f64>], triangles: &[[u32; 3]]) -> bool {
+    // Each directed edge as (undirected key, direction), sorted so that the uses of one
+    // edge are adjacent.
+    let mut edges: Vec<(u64, bool)> = triangles
+        .iter()
+        .flat_map(|t| [(t[0], t[1]), (t[1], t[2]), (t[2], t[0])])
+        .map(|(a, b)| ((u64::from(a.min(b)) << 32) | u64::from(a.max(b)), a < b))
+        .collect();
+    edges.par_sort_unstable();
+    let consistent = edges.chunk_by(|a, b| a.0 == b.0).all(|uses| match uses {
+        [_] => true,
+        [a, b] => a.1 != b.1,
+        _ => false,
+    });
+    if !consistent || positions.is_empty() {
+        return false;
+    }
+    let centroid =
+        positions.iter().fold(Vector3::zeros(), |s, p| s + p.coords) / positions.len() as f64;
+    // In order, so that the sign of a volume near 0 does not depend on the threads.
+    let volume: f64 = triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| positions[i as usize].coords - centroid);
+            a.dot(&b.cross(&c))
+        })
+        .sum();
+    volume > 0.0
+}
+
 /// The island texels of an atlas at a texture size and at the coarse fusion's
 /// ([`coarse_size`]), the two resolutions of the fusion. They depend on the atlas alone,
 /// so a template's can be kept and shared by every fit on it
@@ -354,6 +398,8 @@ pub(super) struct Fusion<'a> {
     names: Vec<&'a str>,
     /// The whole mesh as position-index triangles (the occluders).
     occluders: Vec<[u32; 3]>,
+    /// Whether the z-buffers may skip the occluders' back faces ([`one_sided`]).
+    one_sided: bool,
     /// Per mesh triangle: whether it is textured (skin).
     textured: Vec<bool>,
     positions: &'a [Point3<f64>],
@@ -372,8 +418,11 @@ impl<'a> Fusion<'a> {
     ) -> Result<Fusion<'a>, TextureError> {
         debug_assert_eq!(map.size, config.size as usize);
         let surface = Surface::new(positions, atlas);
-        let (grid, planes) = texels(map, atlas, &surface);
         let occluders = mesh.position_triangles();
+        let ((grid, planes), one_sided) = rayon::join(
+            || texels(map, atlas, &surface),
+            || one_sided(positions, &occluders),
+        );
         let mut textured = vec![false; occluders.len()];
         for &t in &atlas.source_triangle {
             textured[t as usize] = true;
@@ -407,6 +456,7 @@ impl<'a> Fusion<'a> {
             views: geometry,
             names: views.iter().map(|v| v.name).collect(),
             occluders,
+            one_sided,
             textured,
             positions,
             config: *config,
@@ -529,7 +579,7 @@ impl<'a> Fusion<'a> {
                     self.positions,
                     &self.occluders,
                     &view,
-                    false,
+                    self.one_sided,
                     margins,
                 )?;
                 let mut visibility = depth.visibility(tolerance);
@@ -724,6 +774,7 @@ impl<'a> Fusion<'a> {
             views: self.views.clone(),
             names: self.names.clone(),
             occluders: Vec::new(), // the z-buffers are the full fusion's
+            one_sided: self.one_sided,
             textured: Vec::new(),
             positions: self.positions,
             config,
@@ -1474,6 +1525,76 @@ impl Blend {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::camera::Camera;
+
+    /// A torus about the y axis (radii `big` and `small`, `n × m` quads), wound
+    /// outwards: closed, and with lines of sight that leave it and enter it again.
+    fn torus(big: f64, small: f64, n: u32, m: u32) -> (Vec<Point3<f64>>, Vec<[u32; 3]>) {
+        let tau = std::f64::consts::TAU;
+        let mut positions = Vec::new();
+        for i in 0..n {
+            for j in 0..m {
+                let (u, v) = (
+                    tau * f64::from(i) / f64::from(n),
+                    tau * f64::from(j) / f64::from(m),
+                );
+                let r = big + small * v.cos();
+                positions.push(Point3::new(r * u.cos(), small * v.sin(), r * u.sin()));
+            }
+        }
+        let at = |i: u32, j: u32| (i % n) * m + j % m;
+        let mut triangles = Vec::new();
+        for i in 0..n {
+            for j in 0..m {
+                let (a, b, c, d) = (at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1));
+                triangles.push([a, d, b]);
+                triangles.push([b, d, c]);
+            }
+        }
+        (positions, triangles)
+    }
+
+    #[test]
+    fn one_sided_needs_consistent_outward_winding() {
+        let (p, t) = torus(1.0, 0.4, 24, 12);
+        assert!(one_sided(&p, &t));
+        let inward: Vec<[u32; 3]> = t.iter().map(|&[a, b, c]| [a, c, b]).collect();
+        assert!(!one_sided(&p, &inward), "wound inwards");
+        let mut mixed = t.clone();
+        mixed[7] = [mixed[7][0], mixed[7][2], mixed[7][1]];
+        assert!(!one_sided(&p, &mixed), "one triangle flipped");
+        let mut fin = t.clone();
+        let [a, b, _] = t[0];
+        fin.push([b, a, 5]);
+        assert!(!one_sided(&p, &fin), "an edge shared by three triangles");
+        // Open but consistent: a band of the torus is cut away.
+        assert!(one_sided(&p, &t[24..]));
+        assert!(!one_sided(&[], &[]));
+    }
+
+    /// On a closed surface wound outwards, the z-buffer without back faces is the
+    /// two-sided one, bit for bit, even where a line of sight leaves the surface and
+    /// enters it again (through the torus' hole).
+    #[test]
+    fn a_closed_surface_has_the_same_depth_without_back_faces() {
+        let (p, t) = torus(1.0, 0.4, 48, 24);
+        for (yaw, pitch) in [(0.0, 8.0), (33.0, 21.0), (71.0, -14.0), (200.0, 48.0)] {
+            let camera = Camera::orbit(yaw, pitch, 4.3, 300.0, [160.5, 120.5]);
+            let view = camera.raster_view(320, 240);
+            let both = raster::rasterize_depth(&p, &t, &view, false, true).unwrap();
+            let front = raster::rasterize_depth(&p, &t, &view, true, true).unwrap();
+            assert_eq!(
+                (both.x0, both.y0, both.w, both.h),
+                (front.x0, front.y0, front.w, front.h)
+            );
+            let drawn = both.depth.iter().filter(|d| d.is_finite()).count();
+            assert!(drawn > 10_000, "{drawn}");
+            let same =
+                |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+            assert!(same(&both.depth, &front.depth), "yaw {yaw}, pitch {pitch}");
+            assert_eq!(both.triangle, front.triangle, "yaw {yaw}, pitch {pitch}");
+        }
+    }
 
     /// A `size × size` map whose every texel is an island texel.
     fn full_map(size: usize) -> TexelMap {

@@ -14,7 +14,10 @@
 //!    [`raster::Raster::is_visible`] with a tolerance of 0.005 × the head's largest extent
 //!    plus its slope-scaled bias, precomputed per pixel ([`raster::VisibilityMap`]) from a
 //!    depth-only z-buffer ([`raster::rasterize_depth`]). The z-buffer ignores the camera's
-//!    radial distortion (the colour sample does not). Surface points and normals are
+//!    radial distortion (the colour sample does not), and leaves out the triangles facing
+//!    away from the camera where the mesh is wound consistently outwards (the default
+//!    template is): on a closed surface the first one a line of sight meets faces the
+//!    camera, so the depths are the same (`fusion::one_sided`). Surface points and normals are
 //!    evaluated in `f32` from per-triangle affine maps of the texel coordinates.
 //!    **Margins.** The surface is a fitted one, off by millimetres where no landmark
 //!    holds it, so photo pixels near what is not skin are not trusted: within
