@@ -5,7 +5,7 @@
 //! encoding the same texture with the same codecs, which no fit can beat.
 //!
 //! Run: `cargo bench --bench job` (criterion; reports under target/criterion/). The
-//! stage timings of one job are printed first. Peak memory is not measured here: run the
+//! stage timings of the first job and of a second one are printed first. Peak memory is not measured here: run the
 //! same job under `/usr/bin/time -v target/release/facefit fit
 //! api/examples/sample-subject/request.json --out DIR`.
 
@@ -112,18 +112,23 @@ fn benches(c: &mut Criterion) {
     allocator::purge_freed_memory_at_once();
     let (scheme, shots) = sample();
     let out = tempfile::tempdir().unwrap();
-    let first = job(&scheme, &shots, "png", out.path());
-    eprintln!(
-        "job stages (one run, s): {}",
-        first
+    // The first job of a process also loads what later ones reuse (the template's shape
+    // model, its atlas rasterised at the texture size); the jobs criterion times are warm.
+    let stages = |fitted: &fit::Fit| {
+        fitted
             .timings
             .iter()
             .map(|(stage, s)| format!("{} {s:.3}", stage.name()))
             .collect::<Vec<_>>()
             .join(", ")
-    );
-    let texture = first.texture.texture.clone();
+    };
+    let first = job(&scheme, &shots, "png", out.path());
+    eprintln!("job stages (first job, s): {}", stages(&first));
     drop(first);
+    let second = job(&scheme, &shots, "png", out.path());
+    eprintln!("job stages (second job, s): {}", stages(&second));
+    let texture = second.texture.texture.clone();
+    drop(second);
 
     let mut group = c.benchmark_group("job");
     group.sample_size(10);
