@@ -1025,6 +1025,10 @@ impl<'a> Fusion<'a> {
             .map(|(c, ((texture, dominant), in_island))| {
                 let mut sums = FineSums::new(k_views);
                 let mut samples: Vec<(usize, f32, [f32; 3])> = Vec::with_capacity(k_views);
+                // The coarse grids' rows above and below this row, mixed for it.
+                let (mut feathers_row, mut correction_row, mut texture_row) =
+                    (Vec::new(), Vec::new(), Vec::new());
+                let cw = coarse.grid.width;
                 let y0 = c * CHUNK_ROWS;
                 for (dy, ((row, dominant), in_island)) in texture
                     .chunks_mut(n)
@@ -1033,13 +1037,17 @@ impl<'a> Fusion<'a> {
                     .enumerate()
                 {
                     let y = y0 + dy;
+                    let ty = row_taps[y];
+                    grid::mix_rows(cw, &coarse.feathers, groups, ty, &mut feathers_row);
+                    grid::mix_rows(cw, &coarse.correction, 1, ty, &mut correction_row);
+                    grid::mix_rows(cw, &coarse.texture, 1, ty, &mut texture_row);
                     let mut island = self.map.row(y).peekable();
                     for (x, out) in row.iter_mut().enumerate() {
-                        let taps = grid::Taps::from_axes(coarse.grid, row_taps[y], col_taps[x]);
+                        let tx = col_taps[x];
                         let j = match island.peek() {
                             Some(&j) if usize::from(self.map.col[j]) == x => j,
                             _ => {
-                                *out = taps.of(&coarse.texture);
+                                *out = tx.mix(&texture_row, 1, 0);
                                 continue;
                             }
                         };
@@ -1051,13 +1059,7 @@ impl<'a> Fusion<'a> {
                         for g in 0..groups {
                             // The views' interpolated feathers first: where a view's is
                             // 0, it has no weight, and its look is not needed.
-                            let mut feathers = [0.0f32; FEATHER_LANES];
-                            for (&i, &w) in taps.index.iter().zip(&taps.weight) {
-                                let codes = &coarse.feathers[i * groups + g];
-                                for (f, &c) in feathers.iter_mut().zip(codes) {
-                                    *f += w * f32::from(c);
-                                }
-                            }
+                            let feathers = tx.mix(&feathers_row, groups, g);
                             for (l, &feather) in feathers.iter().enumerate() {
                                 let k = g * FEATHER_LANES + l;
                                 if feather <= 0.0 || k >= k_views {
@@ -1086,11 +1088,11 @@ impl<'a> Fusion<'a> {
                         }
                         let total: f32 = samples.iter().map(|s| s.1).sum();
                         if total < HOLE_WEIGHT {
-                            *out = taps.of(&coarse.texture);
+                            *out = tx.mix(&texture_row, 1, 0);
                             continue;
                         }
                         sums.seen_texels += 1;
-                        let correction = taps.of(&coarse.correction);
+                        let correction = tx.mix(&correction_row, 1, 0);
                         let mut colour = [0.0f32; 3];
                         let mut best = 0;
                         for (b, s) in samples.iter().enumerate() {

@@ -216,6 +216,38 @@ impl AxisTaps {
             t: (f - f0) as f32,
         }
     }
+
+    /// `(1 − t)·a + t·b` of the entries `per·a + g` and `per·b + g` of `data`: this
+    /// axis's half of a bilinear lookup, on entries of `per` per texel.
+    pub fn mix<const C: usize>(&self, data: &[[f32; C]], per: usize, g: usize) -> [f32; C] {
+        let (a, b) = (&data[self.a * per + g], &data[self.b * per + g]);
+        let s = 1.0 - self.t;
+        std::array::from_fn(|c| s * a[c] + self.t * b[c])
+    }
+}
+
+/// The rows `y.a` and `y.b` of `data` (a grid `width` texels wide, `per` entries per
+/// texel) mixed as [`AxisTaps::mix`] does, into `out` (`width · per` entries): the
+/// vertical half of the bilinear lookups of a finer grid's row, taken once for the
+/// row so that each of its texels takes only the horizontal half. The lookup
+/// `x.mix(out, per, g)` is that of [`Taps::of`] up to rounding, and exactly 0 where
+/// every tap it weighs is 0.
+pub(super) fn mix_rows<T: Copy + Into<f32>, const C: usize>(
+    width: usize,
+    data: &[[T; C]],
+    per: usize,
+    y: AxisTaps,
+    out: &mut Vec<[f32; C]>,
+) {
+    let len = width * per;
+    let (a, b) = (&data[y.a * len..][..len], &data[y.b * len..][..len]);
+    let (s, t) = (1.0 - y.t, y.t);
+    out.clear();
+    out.extend(
+        a.iter()
+            .zip(b)
+            .map(|(a, b)| std::array::from_fn(|c| s * a[c].into() + t * b[c].into())),
+    );
 }
 
 impl Taps {
@@ -653,6 +685,54 @@ mod tests {
         }
         push_pull(G, &mut colour, &known);
         assert!(colour.iter().all(|c| *c == [1.0, 0.5, 0.25]));
+    }
+
+    #[test]
+    fn mixed_rows_upsample_as_the_four_taps_do() {
+        // A 4× finer grid over G, wrapping in x: each fine texel's value from the mixed
+        // rows against the four taps, on data with a zero patch whose surroundings must
+        // stay exactly 0 where no weighed tap is non-zero.
+        let coarse = Grid { wrap_x: true, ..G };
+        let per = 2;
+        let data: Vec<[f32; 3]> = (0..coarse.len() * per)
+            .map(|i| {
+                let (x, y) = ((i / per) % 16, (i / per) / 16);
+                if (4..8).contains(&x) && (2..5).contains(&y) {
+                    [0.0; 3]
+                } else {
+                    [
+                        (i as f32 * 0.37).sin(),
+                        1.0 + i as f32 / 7.0,
+                        (i % 5) as f32,
+                    ]
+                }
+            })
+            .collect();
+        let (cols, rows) = (
+            Taps::upsampling(coarse, 64, true),
+            Taps::upsampling(coarse, 32, false),
+        );
+        let mut row = Vec::new();
+        for &ty in &rows {
+            mix_rows(coarse.width, &data, per, ty, &mut row);
+            for &tx in &cols {
+                let taps = Taps::from_axes(coarse, ty, tx);
+                for g in 0..per {
+                    let four: Vec<[f32; 3]> =
+                        (0..coarse.len()).map(|i| data[i * per + g]).collect();
+                    let (want, got) = (taps.of(&four), tx.mix(&row, per, g));
+                    for c in 0..3 {
+                        assert!((want[c] - got[c]).abs() <= 1e-6 * (1.0 + want[c].abs()));
+                    }
+                    let weighed_zero = taps
+                        .index
+                        .iter()
+                        .zip(&taps.weight)
+                        .all(|(&i, &w)| w == 0.0 || four[i] == [0.0; 3]);
+                    assert_eq!(got == [0.0; 3], weighed_zero, "{ty:?} {tx:?}");
+                }
+            }
+        }
     }
 
     #[test]
