@@ -280,7 +280,7 @@ pub fn run(
         let preview_dir = out.join("preview");
         std::fs::create_dir_all(&preview_dir)
             .with_context(|| format!("creating {}", preview_dir.display()))?;
-        let previews = fit::previews(&fitted, &views, |image| photo::encode_jpeg(&image, 85));
+        let previews = fit::previews(&fitted, &views, |image| photo::encode_jpeg_srgb(&image, 85));
         for (name, jpeg) in previews {
             write(&preview_dir.join(format!("{name}.jpg")), &jpeg)?;
         }

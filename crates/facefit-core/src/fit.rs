@@ -29,7 +29,7 @@ use crate::landmarks::View;
 use crate::multiview::{
     self, Reconstruction, ShapeModel, SolveConfig, SolveError, ViewObservations,
 };
-use crate::photo::{LinearRgb, SrgbImage};
+use crate::photo::{BitDepth, LinearRgb, SrgbImage};
 use crate::template::{self, PackError, Template};
 use crate::texture::{self, Fused, PreparedAtlas, TextureConfig, TextureError, UvMode, ViewImage};
 
@@ -363,11 +363,12 @@ fn with_atlas(mesh: &mut crate::mesh::Mesh, atlas: &texture::UvAtlas) {
 /// textured, lit head from the front and from 60° to its left (`render-front`,
 /// `render-side`, 800×800). The images are made in parallel and each is handed to
 /// `finish` (an encoder, say) as soon as it is drawn, so that only the ones in flight
-/// are held.
+/// are held. They come as sRGB codes: an overlay is drawn on a copy of its photo's
+/// codes (blended in linear light where it draws), the photo untouched elsewhere.
 pub fn previews<T: Send>(
     fit: &Fit,
     views: &[FitView<'_>],
-    finish: impl Fn(LinearRgb) -> T + Sync,
+    finish: impl Fn(SrgbImage) -> T + Sync,
 ) -> Vec<(String, T)> {
     use crate::raster::{rasterize, sample_bilinear};
     use rayon::prelude::*;
@@ -381,9 +382,9 @@ pub fn previews<T: Send>(
         .expect("the fit checked the scheme");
 
     let overlay = |recovered: &crate::multiview::RecoveredView, input: &FitView<'_>| {
-        let mut image = input.photo.to_linear();
+        let mut image = input.photo.clone();
         let camera = &recovered.camera;
-        let view = camera.raster_view(image.width, image.height);
+        let view = camera.raster_view(image.width(), image.height());
         let Ok(raster) = rasterize(positions, &triangles, &view, true) else {
             return None;
         };
@@ -452,11 +453,12 @@ pub fn previews<T: Send>(
             };
             albedo.map(|a| a * lit)
         });
-        Some(LinearRgb {
+        let image = LinearRgb {
             width: w,
             height: h,
             pixels,
-        })
+        };
+        Some(SrgbImage::from_linear(&image, BitDepth::Eight))
     };
 
     enum Job<'a, 'v> {
@@ -489,7 +491,7 @@ pub fn previews<T: Send>(
 }
 
 /// Blends `colour` at `alpha` along the segment `a`–`b` (one sample per pixel step).
-fn draw_line(image: &mut LinearRgb, a: Point2<f64>, b: Point2<f64>, colour: [f32; 3], alpha: f32) {
+fn draw_line(image: &mut SrgbImage, a: Point2<f64>, b: Point2<f64>, colour: [f32; 3], alpha: f32) {
     let steps = (b - a).abs().max().ceil().clamp(1.0, 4096.0) as usize;
     for k in 0..=steps {
         let p = a + (b - a) * (k as f64 / steps as f64);
@@ -498,7 +500,7 @@ fn draw_line(image: &mut LinearRgb, a: Point2<f64>, b: Point2<f64>, colour: [f32
 }
 
 /// A 5 × 5 dot of `colour` centred on `p`.
-fn draw_dot(image: &mut LinearRgb, p: Point2<f64>, colour: [f32; 3]) {
+fn draw_dot(image: &mut SrgbImage, p: Point2<f64>, colour: [f32; 3]) {
     for dy in -2..=2 {
         for dx in -2..=2 {
             blend(image, p.x + f64::from(dx), p.y + f64::from(dy), colour, 1.0);
@@ -506,13 +508,10 @@ fn draw_dot(image: &mut LinearRgb, p: Point2<f64>, colour: [f32; 3]) {
     }
 }
 
-fn blend(image: &mut LinearRgb, x: f64, y: f64, colour: [f32; 3], alpha: f32) {
-    if !(x >= 0.0 && y >= 0.0 && x < f64::from(image.width) && y < f64::from(image.height)) {
+fn blend(image: &mut SrgbImage, x: f64, y: f64, colour: [f32; 3], alpha: f32) {
+    if !(x >= 0.0 && y >= 0.0 && x < f64::from(image.width()) && y < f64::from(image.height())) {
         return;
     }
-    let i = y as usize * image.width as usize + x as usize;
-    let px = &mut image.pixels[i];
-    for c in 0..3 {
-        px[c] += (colour[c] - px[c]) * alpha;
-    }
+    // In range and non-negative, so the casts floor.
+    image.blend(x as u32, y as u32, colour, alpha);
 }

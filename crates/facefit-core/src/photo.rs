@@ -228,6 +228,40 @@ impl SrgbImage {
         })
     }
 
+    /// Mixes linear `colour` into pixel `(x, y)` with weight `alpha`, in linear light:
+    /// the pixel becomes the code nearest to `p + (colour − p)·alpha` of its linear value
+    /// `p` (as [`LinearRgb::to_srgb8`] rounds; 16-bit codes likewise at 16 bits). Drawing
+    /// on a photo's own codes so needs no linear copy of the whole photo.
+    ///
+    /// # Panics
+    /// If the pixel is outside the image.
+    pub fn blend(&mut self, x: u32, y: u32, colour: [f32; 3], alpha: f32) {
+        assert!(
+            x < self.width && y < self.height,
+            "pixel ({x}, {y}) is outside"
+        );
+        let i = 3 * (y as usize * self.width as usize + x as usize);
+        let mix = |p: f32, c: f32| {
+            let v = p + (c - p) * alpha;
+            if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) }
+        };
+        match &mut self.codes {
+            Codes::Eight(codes) => {
+                let (table, encoder) = (srgb8_table(), Srgb8Encoder::get());
+                for (code, c) in codes[i..i + 3].iter_mut().zip(colour) {
+                    *code = encoder.encode(mix(table[usize::from(*code)], c));
+                }
+            }
+            Codes::Sixteen(codes) => {
+                let table = srgb16_table();
+                for (code, c) in codes[i..i + 3].iter_mut().zip(colour) {
+                    let v = mix(table[usize::from(*code)], c);
+                    *code = (linear_to_srgb(v) * 65535.0).round() as u16;
+                }
+            }
+        }
+    }
+
     /// The image in linear light.
     pub fn to_linear(&self) -> LinearRgb {
         let pixels = match &self.codes {
@@ -780,6 +814,23 @@ pub fn encode_jpeg(image: &LinearRgb, quality: u8) -> Vec<u8> {
         .expect("a non-empty RGB8 image within JPEG's 65535-pixel sides always encodes")
 }
 
+/// [`encode_jpeg`] of an image kept as sRGB codes: 8-bit codes are encoded as they are.
+///
+/// # Panics
+/// As [`encode_jpeg`].
+pub fn encode_jpeg_srgb(image: &SrgbImage, quality: u8) -> Vec<u8> {
+    let converted;
+    let rgb: &[u8] = match &image.codes {
+        Codes::Eight(codes) => codes,
+        Codes::Sixteen(_) => {
+            converted = image.to_srgb8();
+            &converted
+        }
+    };
+    encode_rgb8_jpeg(rgb, image.width, image.height, quality)
+        .expect("a non-empty RGB8 image within JPEG's 65535-pixel sides always encodes")
+}
+
 /// Baseline JPEG of 8-bit sRGB pixels with jpeg-encoder (4:2:0 chroma, no metadata).
 fn encode_rgb8_jpeg(rgb: &[u8], width: u32, height: u32, quality: u8) -> Result<Vec<u8>, String> {
     let (w, h) = (
@@ -1152,6 +1203,64 @@ fn to_codes(image: DynamicImage) -> SrgbImage {
 mod tests {
     use super::*;
     use exif::{Field, Rational};
+
+    /// An 8-bit image of every code somewhere (16 × 16 pixels).
+    fn all_codes() -> SrgbImage {
+        let codes = (0..16 * 16 * 3).map(|i| ((i * 97) % 256) as u8).collect();
+        SrgbImage::from_srgb8(16, 16, codes)
+    }
+
+    #[test]
+    fn blending_into_codes_is_blending_in_linear_light() {
+        let draws = [
+            (3u32, 4u32, [1.0f32, 1.0, 1.0], 0.25f32),
+            (3, 4, [0.1, 0.9, 0.1], 1.0),
+            (15, 0, [0.95, 0.1, 0.1], 0.5),
+            (7, 9, [0.0, 0.0, 0.0], 0.25),
+        ];
+        let mut image = all_codes();
+        let mut linear = image.to_linear();
+        for &(x, y, colour, alpha) in &draws {
+            image.blend(x, y, colour, alpha);
+            // The reference: the same mix on the linear image, rounded to codes at once.
+            let p = &mut linear.pixels[(y * 16 + x) as usize];
+            for c in 0..3 {
+                p[c] += (colour[c] - p[c]) * alpha;
+            }
+            linear = LinearRgb::from_srgb8(16, 16, &linear.to_srgb8());
+        }
+        assert_eq!(image.to_srgb8(), linear.to_srgb8());
+        // Nothing else moved.
+        let (before, after) = (all_codes().to_srgb8(), image.to_srgb8());
+        let touched: Vec<usize> = draws.iter().map(|d| (d.1 * 16 + d.0) as usize).collect();
+        for (i, (a, b)) in before.chunks(3).zip(after.chunks(3)).enumerate() {
+            if !touched.contains(&i) {
+                assert_eq!(a, b, "pixel {i}");
+            }
+        }
+        // 16-bit codes: the mix to 16-bit precision.
+        let mut deep = SrgbImage::from_linear(&all_codes().to_linear(), BitDepth::Sixteen);
+        let p = deep.get(5, 5);
+        deep.blend(5, 5, [1.0, 0.0, 0.5], 0.25);
+        let q = deep.get(5, 5);
+        for (c, target) in [1.0f32, 0.0, 0.5].into_iter().enumerate() {
+            assert!((q[c] - (p[c] + (target - p[c]) * 0.25)).abs() < 1e-4, "{c}");
+        }
+    }
+
+    #[test]
+    fn jpegs_of_codes_are_those_of_their_linear_image() {
+        let image = all_codes();
+        assert_eq!(
+            encode_jpeg_srgb(&image, 85),
+            encode_jpeg(&image.to_linear(), 85)
+        );
+        let deep = SrgbImage::from_linear(&image.to_linear(), BitDepth::Sixteen);
+        assert_eq!(
+            encode_jpeg_srgb(&deep, 85),
+            encode_jpeg(&deep.to_linear(), 85)
+        );
+    }
 
     /// A JPEG (SOI, APP1 Exif, EOI) carrying `fields`, little- or big-endian.
     fn jpeg_with(fields: &[Field], little_endian: bool) -> Vec<u8> {
