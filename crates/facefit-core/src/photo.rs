@@ -144,11 +144,11 @@ impl SrgbImage {
         match depth {
             BitDepth::Eight => SrgbImage::from_srgb8(w, h, image.to_srgb8()),
             BitDepth::Sixteen => {
-                let code = |c: f32| {
-                    let c = if c.is_nan() { 0.0 } else { c.clamp(0.0, 1.0) };
-                    (linear_to_srgb(c) * 65535.0).round() as u16
-                };
-                let codes = image.pixels.iter().flat_map(|p| p.map(code)).collect();
+                let codes = image
+                    .pixels
+                    .iter()
+                    .flat_map(|p| p.map(srgb16_code))
+                    .collect();
                 SrgbImage::from_srgb16(w, h, codes)
             }
         }
@@ -241,10 +241,7 @@ impl SrgbImage {
             "pixel ({x}, {y}) is outside"
         );
         let i = 3 * (y as usize * self.width as usize + x as usize);
-        let mix = |p: f32, c: f32| {
-            let v = p + (c - p) * alpha;
-            if v.is_nan() { 0.0 } else { v.clamp(0.0, 1.0) }
-        };
+        let mix = |p: f32, c: f32| p + (c - p) * alpha;
         match &mut self.codes {
             Codes::Eight(codes) => {
                 let (table, encoder) = (srgb8_table(), Srgb8Encoder::get());
@@ -255,8 +252,7 @@ impl SrgbImage {
             Codes::Sixteen(codes) => {
                 let table = srgb16_table();
                 for (code, c) in codes[i..i + 3].iter_mut().zip(colour) {
-                    let v = mix(table[usize::from(*code)], c);
-                    *code = (linear_to_srgb(v) * 65535.0).round() as u16;
+                    *code = srgb16_code(mix(table[usize::from(*code)], c));
                 }
             }
         }
@@ -441,6 +437,12 @@ fn srgb_to_linear_f64(c: f64) -> f64 {
     } else {
         ((c + 0.055) / 1.055).powf(2.4)
     }
+}
+
+/// The nearest 16-bit sRGB code of linear `c` clamped to [0, 1] (NaN as 0).
+fn srgb16_code(c: f32) -> u16 {
+    let c = if c.is_nan() { 0.0 } else { c.clamp(0.0, 1.0) };
+    (linear_to_srgb(c) * 65535.0).round() as u16
 }
 
 /// Linear light of every 8-bit sRGB code.
@@ -1222,7 +1224,8 @@ mod tests {
         let mut linear = image.to_linear();
         for &(x, y, colour, alpha) in &draws {
             image.blend(x, y, colour, alpha);
-            // The reference: the same mix on the linear image, rounded to codes at once.
+            // The reference: the same mix on the linear image, rounded to codes after
+            // each draw as the image is.
             let p = &mut linear.pixels[(y * 16 + x) as usize];
             for c in 0..3 {
                 p[c] += (colour[c] - p[c]) * alpha;
