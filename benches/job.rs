@@ -5,9 +5,9 @@
 //! encoding the same texture with the same codecs, which no fit can beat.
 //!
 //! Run: `cargo bench --bench job` (criterion; reports under target/criterion/). The
-//! stage timings of the first job and of a second one are printed first. Peak memory is not measured here: run the
-//! same job under `/usr/bin/time -v target/release/facefit fit
-//! api/examples/sample-subject/request.json --out DIR`.
+//! stage timings of the first job and of a second one are printed first. Peak memory is
+//! not measured here: run the same job under `/usr/bin/time -v target/release/facefit
+//! fit api/examples/sample-subject/request.json --out DIR`.
 
 use std::hint::black_box;
 use std::path::Path;

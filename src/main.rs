@@ -63,8 +63,8 @@ unsafe extern "C" {
 /// stage allocates buffers of other sizes; with the delay both are resident together.
 /// Measured on the sample subject (huge pages off, three alternated runs each): peak RSS
 /// 299 MB at once against 338-352 MB with the delay, for 0.05-0.1 s more of a 1.1 s fit.
-/// For the one-shot `facefit fit`, where the peak is what counts; the service keeps the delay, which spares its
-/// request path from returning and refaulting pages.
+/// For the one-shot `facefit fit`, where the peak is what counts; the service keeps the
+/// delay, which spares its request path from returning and refaulting pages.
 pub fn purge_freed_memory_at_once() {
     // SAFETY: mi_option_set only stores the value mimalloc reads on its next purge.
     unsafe { mi_option_set(MI_OPTION_PURGE_DELAY, 0) }

@@ -300,8 +300,9 @@ const COARSE_MIN: u32 = 512;
 /// At 2048² this takes the coarse fusion from 1024² to 512² texels (a quarter of the
 /// work) for the same texel PSNR (41.76 dB against 41.77); the mean step of the error
 /// across the views' boundaries grows from 0.16 to 0.21 of an 8-bit sRGB step at
-/// mid-grey (both measured by the test `fuse_at_2048_in_release`). Below 2048² a quarter would leave the coarse texture, which also fills
-/// the holes, under 512², so the texture keeps the half-size one.
+/// mid-grey (both measured by the test `fuse_at_2048_in_release`). Below 2048² a
+/// quarter would leave the coarse texture, which also fills the holes, under 512², so
+/// the texture keeps the half-size one.
 pub(super) fn coarse_size(size: u32) -> u32 {
     (size / 4).max((size / 2).min(COARSE_MIN))
 }

@@ -17,8 +17,9 @@
 //!    radial distortion (the colour sample does not), and leaves out the triangles facing
 //!    away from the camera where the mesh is wound consistently outwards (the default
 //!    template is): on a closed surface the first one a line of sight meets faces the
-//!    camera, so the depths are the same (`fusion::one_sided`). Surface points and normals are
-//!    evaluated in `f32` from per-triangle affine maps of the texel coordinates.
+//!    camera, so the depths are the same (`fusion::one_sided`). Surface points and
+//!    normals are evaluated in `f32` from per-triangle affine maps of the texel
+//!    coordinates.
 //!    **Margins.** The surface is a fitted one, off by millimetres where no landmark
 //!    holds it, so photo pixels near what is not skin are not trusted: within
 //!    `outline_margin` × the head's projected size of the background (the head's
@@ -64,8 +65,8 @@
 //!    quarter-size one takes the same step twice: the two finest bands (wavelengths of
 //!    2–8 texels) are blended with the full-size weights, whose feather ramp is already
 //!    wider than those bands. With one view everywhere `C = 0` and the texture is the
-//!    view's. The full-size pass
-//!    needs no per-view buffer: all views are sampled per texel, only where `F̂_k > 0`.
+//!    view's. The full-size pass needs no per-view buffer: all views are sampled per
+//!    texel, only where `F̂_k > 0`.
 //! 6. **Holes and gutter.** On the coarse texture, the blend and `C` are filled by
 //!    push-pull from the seen texels. Full-size island texels with `Σ w < 1e-3`
 //!    ([`HOLE_WEIGHT`]) are holes and take the filled coarse blend, interpolated,
@@ -79,8 +80,8 @@
 //! and while the margins are found 10 B more for the front triangle, what it shows and
 //! a distance), all views at once; the limits (4 B per pixel) are kept to the end.
 //! Then the coarse fusion (N²/4 texels, N²/16 from 2048² on): at its peak, adding a
-//! view to the blend, per island texel the texel map 6 B, the shares 2K B, the seen flag 1 B, the finest
-//! level's running sums 16 B, the view's colour and weight 16 B and the plain blend
+//! view to the blend, per island texel the texel map 6 B, the shares 2K B, the seen
+//! flag 1 B, the finest level's running sums 16 B, the view's colour and weight 16 B and the plain blend
 //! 12 B, per texel the interleaved feathers 16·⌈K/8⌉ B, and the coarser levels (about
 //! 18 B per texel of the coarse grid in all); before that, the certainties and
 //! feathers, 4K B per island texel. It hands on, per coarse texel, the feathers, `C`
@@ -473,9 +474,10 @@ fn selected_triangles(
 }
 
 /// A mesh's own UV atlas ([`UvMode::Template`]) rasterised into island texels at one
-/// texture size and at the smaller size of the multiband blend, as [`fuse`] does first. It depends on the UVs and the
-/// textured triangles alone, not on the positions: a template's is computed once and
-/// serves every fit on it at that size ([`fuse_prepared`]).
+/// texture size and at the smaller size of the multiband blend, as [`fuse`] does first.
+/// It depends on the UVs and the textured triangles alone, not on the positions: a
+/// template's is computed once and serves every fit on it at that size
+/// ([`fuse_prepared`]).
 pub struct PreparedAtlas {
     atlas: UvAtlas,
     size: u32,
