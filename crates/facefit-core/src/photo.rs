@@ -210,17 +210,22 @@ impl SrgbImage {
         table: &[f32; N],
         x: [f32; 2],
     ) -> [f32; 3] {
-        let (w, h) = (self.width as usize, self.height as usize);
+        let (w, h) = (self.width, self.height);
         let fx = (x[0] - 0.5).clamp(0.0, (w - 1) as f32);
         let fy = (x[1] - 0.5).clamp(0.0, (h - 1) as f32);
-        let (x0, y0) = (fx as usize, fy as usize); // non-negative: the casts floor
-        let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+        // In [0, w − 1] and [0, h − 1], so the casts floor (to u32, cheaper than usize).
+        let (x0, y0) = (fx as u32, fy as u32);
         let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
-        let px = |x: usize, y: usize| {
-            let p = &codes[3 * (y * w + x)..][..3];
+        // The four pixels as offsets from the first: the next column and row, or the
+        // same at the last.
+        let right = 3 * usize::from(x0 + 1 < w);
+        let down = 3 * w as usize * usize::from(y0 + 1 < h);
+        let quad = &codes[3 * (y0 as usize * w as usize + x0 as usize)..][..down + right + 3];
+        let px = |i: usize| {
+            let p = &quad[i..i + 3];
             [table[p[0].into()], table[p[1].into()], table[p[2].into()]]
         };
-        let (a, b, c, d) = (px(x0, y0), px(x1, y0), px(x0, y1), px(x1, y1));
+        let (a, b, c, d) = (px(0), px(right), px(down), px(down + right));
         std::array::from_fn(|k| {
             let top = a[k] + (b[k] - a[k]) * tx;
             let bottom = c[k] + (d[k] - c[k]) * tx;

@@ -416,20 +416,21 @@ impl VisibilityMap {
         if z.is_nan() || z <= NEAR as f32 {
             return false;
         }
-        let inside = x >= 0.0 && y >= 0.0 && x < self.width as f32 && y < self.height as f32;
-        if !inside {
+        if !(x >= 0.0 && y >= 0.0) {
+            return false; // NaN too
+        }
+        // Non-negative, so the casts floor (saturating): `px < width` exactly when
+        // `x < width`.
+        let (px, py) = (x as u32, y as u32);
+        if px >= self.width || py >= self.height {
             return false;
         }
-        // In range and non-negative, so the casts floor.
-        let (px, py) = (
-            (x as u32).min(self.width - 1),
-            (y as u32).min(self.height - 1),
-        );
-        if px < self.x0 || py < self.y0 || px >= self.x0 + self.w || py >= self.y0 + self.h {
+        // Left of or above the rectangle, the differences wrap around past its size.
+        let (dx, dy) = (px.wrapping_sub(self.x0), py.wrapping_sub(self.y0));
+        if dx >= self.w || dy >= self.h {
             return self.outside_visible;
         }
-        let i = (py - self.y0) as usize * self.w as usize + (px - self.x0) as usize;
-        z <= self.limit[i]
+        z <= self.limit[dy as usize * self.w as usize + dx as usize]
     }
 }
 
@@ -1379,6 +1380,47 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn visibility_map_edges() {
+        // A 2×1 rectangle at (3, 2) of a 6×4 image: visible up to depth 2, then 0.
+        let mut map = VisibilityMap {
+            width: 6,
+            height: 4,
+            x0: 3,
+            y0: 2,
+            w: 2,
+            h: 1,
+            limit: vec![2.0, 0.0],
+            outside_visible: true,
+        };
+        assert!(map.is_visible(3.0, 2.0, 2.0) && map.is_visible(3.999, 2.999, 1.0));
+        assert!(!map.is_visible(3.5, 2.5, 2.001) && !map.is_visible(4.5, 2.5, 1.0));
+        // In the image, outside the rectangle, on every side of it.
+        for (x, y) in [
+            (2.999, 2.5),
+            (5.0, 2.5),
+            (3.5, 1.999),
+            (3.5, 3.0),
+            (0.0, 0.0),
+        ] {
+            assert!(map.is_visible(x, y, 1.0), "{x} {y}");
+        }
+        // Outside the image, or not a point: never.
+        for (x, y) in [
+            (-0.001, 1.0),
+            (6.0, 1.0),
+            (5.999, 4.0),
+            (1.0, -0.5),
+            (f32::NAN, 1.0),
+        ] {
+            assert!(!map.is_visible(x, y, 1.0), "{x} {y}");
+        }
+        assert!(map.is_visible(5.999, 3.999, 1.0));
+        assert!(!map.is_visible(1.0, 1.0, f32::NAN) && !map.is_visible(1.0, 1.0, 0.0));
+        map.outside_visible = false;
+        assert!(!map.is_visible(0.0, 0.0, 1.0) && map.is_visible(3.0, 2.0, 1.0));
     }
 
     #[test]

@@ -480,6 +480,16 @@ fn srgb_image_bilinear_interpolates_linear_light_between_pixel_centres() {
     // Beyond the edge: clamped to the edge pixels.
     assert_eq!(image.bilinear([-3.0, -3.0]), px(0, 0));
     assert_eq!(image.bilinear([9.0, 0.2]), px(1, 0));
+    assert_eq!(image.bilinear([9.0, 9.0]), px(1, 1));
+    // One row, one column, one pixel: no neighbour past the edge is read.
+    let row = SrgbImage::from_srgb8(3, 1, vec![0, 0, 0, 255, 255, 255, 9, 9, 9]);
+    let half = row.bilinear([1.0, 7.0]);
+    assert!((half[1] - 0.5 * row.get(1, 0)[1]).abs() < 1e-6, "{half:?}");
+    assert_eq!(row.bilinear([2.9, 0.5]), row.get(2, 0));
+    let column = SrgbImage::from_srgb16(1, 2, vec![0, 0, 0, 65535, 65535, 65535]);
+    assert_eq!(column.bilinear([0.7, 1.0]), [0.5; 3]);
+    let one = SrgbImage::from_srgb8(1, 1, vec![200, 10, 90]);
+    assert_eq!(one.bilinear([5.0, -5.0]), one.get(0, 0));
 }
 
 // ---------------------------------------------------------------------------------------

@@ -183,7 +183,9 @@ struct ViewGeometry<'a> {
     focal: f32,
     principal: [f32; 2],
     k1: f32,
-    border: f32,
+    /// The photo minus its border: `border ≤ x ≤ width − border`, likewise y.
+    x_range: [f32; 2],
+    y_range: [f32; 2],
     beta: f32,
     min_certainty: f32,
 }
@@ -222,9 +224,8 @@ impl ViewGeometry<'_> {
         let (fu, fv) = (self.focal * u, self.focal * v);
         let x = fu * dist + self.principal[0];
         let y = fv * dist + self.principal[1];
-        let (w, h) = (self.image.width() as f32, self.image.height() as f32);
-        let b = self.border;
-        let inside = x >= b && x <= w - b && y >= b && y <= h - b;
+        let ([x0, x1], [y0, y1]) = (self.x_range, self.y_range);
+        let inside = x >= x0 && x <= x1 && y >= y0 && y <= y1;
         if !inside {
             return None;
         }
@@ -433,6 +434,7 @@ impl<'a> Fusion<'a> {
             .iter()
             .map(|v| {
                 let r = v.camera.rotation.matrix();
+                let border = config.border_px as f32;
                 ViewGeometry {
                     camera: v.camera,
                     image: v.image,
@@ -442,7 +444,8 @@ impl<'a> Fusion<'a> {
                     focal: v.camera.focal_px as f32,
                     principal: v.camera.principal.map(|c| c as f32),
                     k1: v.camera.k1 as f32,
-                    border: config.border_px as f32,
+                    x_range: [border, v.image.width() as f32 - border],
+                    y_range: [border, v.image.height() as f32 - border],
                     beta: config.beta,
                     min_certainty: config.min_certainty,
                 }
@@ -1061,11 +1064,18 @@ impl<'a> Fusion<'a> {
                             // The views' interpolated feathers first: where a view's is
                             // 0, it has no weight, and its look is not needed.
                             let feathers = tx.mix(&feathers_row, groups, g);
-                            for (l, &feather) in feathers.iter().enumerate() {
-                                let k = g * FEATHER_LANES + l;
-                                if feather <= 0.0 || k >= k_views {
-                                    continue;
-                                }
+                            // One bit per view with weight (a lane past the last view
+                            // has none), without a branch per lane.
+                            let present = (k_views - g * FEATHER_LANES).min(FEATHER_LANES);
+                            let mut weighted = feathers
+                                .iter()
+                                .enumerate()
+                                .fold(0u32, |m, (l, &f)| m | (u32::from(f > 0.0) << l))
+                                & ((1 << present) - 1);
+                            while weighted != 0 {
+                                let l = weighted.trailing_zeros() as usize;
+                                weighted &= weighted - 1;
+                                let (k, feather) = (g * FEATHER_LANES + l, feathers[l]);
                                 let (p, nrm) = *texel.get_or_insert_with(|| self.texel(y, j));
                                 let Some(look) = self.valid_look(k, p, nrm, &maps[k]) else {
                                     continue;
