@@ -697,7 +697,7 @@ components:
             type: string
         timings_s:
           type: object
-          description: Seconds per stage (decode, cameras, deformation, texture, expressions, glb, total).
+          description: Seconds per stage (decode, cameras, deformation, texture, expressions, glb, total). Texture and expressions run side by side, so their times overlap.
           additionalProperties:
             type: number
         peak_memory_bytes:

@@ -11,7 +11,8 @@
 //! 3. **Texture** ([`texture`]): the photos fused over the skin atlas of the deformed
 //!    head through the solved cameras.
 //! 4. **Expressions** ([`expressions`]): the six muscle expressions and the transferred
-//!    blendshapes as morph targets.
+//!    blendshapes as morph targets. They need the deformed head but not the texture,
+//!    so stages 3 and 4 run side by side.
 //!
 //! The GLB (stage 5) is written by [`Fit::glb`] once the caller has encoded the texture
 //! in the format it wants. Nothing here reads files or blocks on anything but the CPU.
@@ -167,9 +168,11 @@ pub struct Fit {
     pub timings: Vec<(Stage, f64)>,
 }
 
-/// Fits the built-in template to `views`. `progress` hears each stage as it starts
-/// (fraction 0) and ends (fraction 1); it may be used to report or to cancel between
-/// stages by returning `false`, which ends the fit with `Ok(None)`.
+/// Fits the built-in template to `views`. `progress` hears each stage as it ends
+/// (fraction 1), in [`Stage::ALL`] order; it may be used to report or to cancel by
+/// returning `false`, which ends the fit with `Ok(None)` at the next stage boundary.
+/// The texture and the expressions run side by side, so both are reported once both
+/// are done, and their timings overlap.
 pub fn fit(
     scheme: &str,
     views: &[FitView<'_>],
@@ -181,10 +184,12 @@ pub fn fit(
         return Err(FitError::UnknownScheme(scheme.to_string()));
     }
     let mut timings = Vec::with_capacity(Stage::ALL.len());
-    let mut stage = |s: Stage, timings: &mut Vec<(Stage, f64)>, start: Instant| {
-        timings.push((s, start.elapsed().as_secs_f64()));
+    // Records a stage's time and reports its end; false: cancelled.
+    let mut stage = |s: Stage, timings: &mut Vec<(Stage, f64)>, seconds: f64| {
+        timings.push((s, seconds));
         progress(s, 1.0)
     };
+    let since = |start: Instant| start.elapsed().as_secs_f64();
 
     // 1. Cameras and 3D landmarks.
     let start = Instant::now();
@@ -207,7 +212,7 @@ pub fn fit(
         &SolveConfig::default(),
         model,
     )?;
-    if !stage(Stage::Cameras, &mut timings, start) {
+    if !stage(Stage::Cameras, &mut timings, since(start)) {
         return Ok(None);
     }
 
@@ -230,12 +235,13 @@ pub fn fit(
     let mut head = template.clone();
     head.mesh.positions = deformation.positions.clone();
     head.mesh.recompute_normals();
-    if !stage(Stage::Deformation, &mut timings, start) {
+    if !stage(Stage::Deformation, &mut timings, since(start)) {
         return Ok(None);
     }
 
-    // 3. Texture through the solved cameras.
-    let start = Instant::now();
+    // 3 and 4. The texture through the solved cameras, and the expressions. Neither
+    // needs the other, so they run side by side, each in parallel itself: the serial
+    // steps of one (the fusion's gutter, the solves of the other) leave no core idle.
     let used: Vec<(View, Camera)> = reconstruction
         .views
         .iter()
@@ -252,40 +258,49 @@ pub fn fit(
             })
         })
         .collect();
-    let fused = match options.texture.uv {
-        UvMode::Template => texture::fuse_prepared(
-            &head.mesh.positions,
-            &head.mesh,
-            &*default_atlas(template, options.texture.size)?,
-            &images,
-            &options.texture,
-        )?,
-        UvMode::Cylindrical => texture::fuse(
-            &head.mesh.positions,
-            &head.mesh,
-            texture::skin_triangles(template),
-            &images,
-            &options.texture,
-        )?,
+    let texture = || -> Result<(Fused, f64), FitError> {
+        let start = Instant::now();
+        let fused = match options.texture.uv {
+            UvMode::Template => texture::fuse_prepared(
+                &head.mesh.positions,
+                &head.mesh,
+                &*default_atlas(template, options.texture.size)?,
+                &images,
+                &options.texture,
+            )?,
+            UvMode::Cylindrical => texture::fuse(
+                &head.mesh.positions,
+                &head.mesh,
+                texture::skin_triangles(template),
+                &images,
+                &options.texture,
+            )?,
+        };
+        Ok((fused, since(start)))
     };
+    let expressions = || -> Result<_, FitError> {
+        let start = Instant::now();
+        let shapes = template::default_shapes(template)?;
+        let targets = expressions::morph_targets(
+            template,
+            weights,
+            shapes.set("expressions"),
+            &deformation.positions,
+            &options.expressions,
+        )?;
+        Ok((targets, since(start)))
+    };
+    let (fused, targets) = rayon::join(texture, expressions);
+    // The texture's error first, as if the stages had run in order.
+    let (fused, texture_s) = fused?;
+    let (targets, expressions_s) = targets?;
     if options.texture.uv == UvMode::Cylindrical {
         with_atlas(&mut head.mesh, &fused.atlas);
     }
-    if !stage(Stage::Texture, &mut timings, start) {
-        return Ok(None);
-    }
-
-    // 4. Expressions.
-    let start = Instant::now();
-    let shapes = template::default_shapes(template)?;
-    head.mesh.morph_targets = expressions::morph_targets(
-        template,
-        weights,
-        shapes.set("expressions"),
-        &deformation.positions,
-        &options.expressions,
-    )?;
-    if !stage(Stage::Expressions, &mut timings, start) {
+    head.mesh.morph_targets = targets;
+    if !(stage(Stage::Texture, &mut timings, texture_s)
+        && stage(Stage::Expressions, &mut timings, expressions_s))
+    {
         return Ok(None);
     }
 
