@@ -240,8 +240,8 @@ pub fn fit(
     }
 
     // 3 and 4. The texture through the solved cameras, and the expressions. Neither
-    // needs the other, so they run side by side, each in parallel itself: the serial
-    // steps of one (the fusion's gutter, the solves of the other) leave no core idle.
+    // needs the other, so they run side by side, each in parallel itself: while one
+    // is in a serial step (the fusion's gutter, say), the other can use the idle core.
     let used: Vec<(View, Camera)> = reconstruction
         .views
         .iter()
