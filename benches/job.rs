@@ -109,7 +109,6 @@ fn job(scheme: &str, shots: &[Shot], format: &str, out: &Path) -> fit::Fit {
 
 fn benches(c: &mut Criterion) {
     allocator::disable_transparent_huge_pages();
-    allocator::purge_freed_memory_at_once();
     let (scheme, shots) = sample();
     let out = tempfile::tempdir().unwrap();
     // The first job of a process also loads what later ones reuse (the template's shape

@@ -441,7 +441,6 @@ fn progress_bar() -> ProgressBar {
 
 /// `facefit fit REQUEST.json --out DIR`.
 pub fn command(request_path: &Path, out: &Path, json: bool) -> anyhow::Result<()> {
-    crate::purge_freed_memory_at_once();
     let bytes = read_input(request_path, REQUEST_MAX_BYTES)?;
     let request: FitRequest = serde_json::from_slice(&bytes)
         .map_err(|e| BadInput(format!("{}: {e}", request_path.display())))?;

@@ -18,6 +18,12 @@ use std::process::ExitCode;
 /// mimalloc keeps and reuses the large buffers a fit allocates (textures, rasters),
 /// where the system allocator maps and unmaps them per use: measured on the sample
 /// subject, it removes most of the page-fault system time of a fit.
+///
+/// Its default 10 ms `purge_delay` stays, for `facefit fit` as for the service: freed
+/// buffers are reused by the next stage instead of being returned and faulted in again.
+/// Returning them at once (`purge_delay` 0) lowered the sample fit's peak RSS only from
+/// 285 to 266 MB (the target is 400 MB) and made the whole job 12% slower (the job
+/// benchmark 569 against 649 ms), measured in alternated runs.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
@@ -49,33 +55,8 @@ fn disable_transparent_huge_pages() {
     }
 }
 
-/// mimalloc's option `purge_delay` (its position in the `mi_option_e` enum of the v2
-/// series' mimalloc.h; the Rust binding names no constant for it). The test below
-/// checks the position by the option's documented default.
-const MI_OPTION_PURGE_DELAY: std::ffi::c_int = 15;
-
-unsafe extern "C" {
-    fn mi_option_set(option: std::ffi::c_int, value: std::ffi::c_long);
-}
-
-/// Has the allocator return freed memory to the system at once instead of 10 ms later
-/// (100 ms for whole arenas). A fit frees each stage's buffers just before the next
-/// stage allocates buffers of other sizes; with the delay both are resident together.
-/// Measured on the sample subject (huge pages off, three alternated runs each): peak RSS
-/// 299 MB at once against 338-352 MB with the delay, for 0.05-0.1 s more of a 1.1 s fit.
-/// For the one-shot `facefit fit`, where the peak is what counts; the service keeps the
-/// delay, which spares its request path from returning and refaulting pages.
-pub fn purge_freed_memory_at_once() {
-    // SAFETY: mi_option_set only stores the value mimalloc reads on its next purge.
-    unsafe { mi_option_set(MI_OPTION_PURGE_DELAY, 0) }
-}
-
 #[cfg(test)]
 mod tests {
-    unsafe extern "C" {
-        fn mi_option_get(option: std::ffi::c_int) -> std::ffi::c_long;
-    }
-
     #[test]
     #[cfg(target_os = "linux")]
     fn transparent_huge_pages_can_be_turned_off() {
@@ -83,15 +64,5 @@ mod tests {
         // SAFETY: PR_GET_THP_DISABLE takes no argument; the trailing ones must be zero.
         let flag = unsafe { libc::prctl(libc::PR_GET_THP_DISABLE, 0, 0, 0, 0) };
         assert_eq!(flag, 1);
-    }
-
-    #[test]
-    fn option_15_is_mimallocs_purge_delay() {
-        // The documented defaults of purge_delay (10 ms) and of its neighbours in the
-        // enum, eager_commit_delay (1) and use_numa_nodes (0).
-        // SAFETY: reading an option has no preconditions.
-        let get = |option| unsafe { mi_option_get(option) };
-        let at = super::MI_OPTION_PURGE_DELAY;
-        assert_eq!([get(at - 1), get(at), get(at + 1)], [1, 10, 0]);
     }
 }

@@ -13,16 +13,3 @@ pub fn disable_transparent_huge_pages() {
         libc::prctl(libc::PR_SET_THP_DISABLE, 1, 0, 0, 0);
     }
 }
-
-unsafe extern "C" {
-    fn mi_option_set(option: std::ffi::c_int, value: std::ffi::c_long);
-}
-
-/// As `facefit fit` sets it (src/main.rs, `purge_freed_memory_at_once`): mimalloc's
-/// `purge_delay` (option 15) to 0, freed memory returned at once. The core benchmarks
-/// keep the delay, as the service does.
-#[allow(dead_code)]
-pub fn purge_freed_memory_at_once() {
-    // SAFETY: mi_option_set only stores the value mimalloc reads on its next purge.
-    unsafe { mi_option_set(15, 0) }
-}
