@@ -55,12 +55,12 @@ fn sample() -> (String, Vec<Shot>) {
     (request["scheme"].as_str().unwrap().to_string(), shots)
 }
 
+/// As `facefit fit` decodes them (read one after another, decoded in parallel).
 fn decode(shots: &[Shot]) -> Vec<Photo> {
-    let limits = PhotoLimits::default();
-    shots
-        .iter()
-        .map(|s| photo::decode(&s.jpeg, &limits).unwrap())
-        .collect()
+    photo::decode_many(shots.len(), &PhotoLimits::default(), |i| {
+        Ok::<_, ()>(shots[i].jpeg.clone())
+    })
+    .unwrap()
 }
 
 fn encode(image: &LinearRgb, format: &str) -> Vec<u8> {

@@ -13,7 +13,7 @@ use facefit_core::expressions::{ExpressionOptions, ShapeNames};
 use facefit_core::fit::{self, Fit, FitOptions, FitView};
 use facefit_core::gltf::TextureImage;
 use facefit_core::landmarks::View;
-use facefit_core::photo::{self, Photo, PhotoLimits};
+use facefit_core::photo::{self, ManyError, Photo, PhotoLimits};
 use facefit_core::texture::{TextureConfig, UvMode};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::Point2;
@@ -160,37 +160,51 @@ pub fn check(request: &FitRequest) -> Result<Vec<View>, BadInput> {
     Ok(views)
 }
 
-/// Checks the request (as [`check`]) and decodes its photos; `photo(view index,
-/// reference)` returns the photo's bytes. Every error names the view (`views[i]`) and field.
+/// Checks the request (as [`check`]) and decodes its photos ([`photo::decode_many`]:
+/// read one after another, decoded in parallel within a memory bound); `photo(view index,
+/// reference)` returns the photo's bytes. Every error names the view (`views[i]`) and
+/// field, the first view at fault in the request's order.
 pub fn input(
     request: &FitRequest,
     limits: &PhotoLimits,
     mut photo_bytes: impl FnMut(usize, &str) -> anyhow::Result<Vec<u8>>,
 ) -> anyhow::Result<Input> {
     let checked = check(request)?;
-    let mut views: Vec<InputView> = Vec::with_capacity(request.views.len());
-    for ((i, v), view) in request.views.iter().enumerate().zip(checked) {
-        let bytes = photo_bytes(i, &v.photo)?;
-        let decoded = photo::decode(&bytes, limits)
-            .map_err(|e| BadInput(format!("views[{i}].photo ({}): {e}", v.photo)))?;
-        let landmarks: Vec<(String, Point2<f64>)> = v
-            .landmarks
-            .iter()
-            .map(|(name, &[x, y])| (name.clone(), Point2::new(x, y)))
-            .collect();
-        let focal = v.focal_px.or_else(|| {
-            decoded
-                .metadata
-                .focal_px(decoded.image.width(), decoded.image.height())
-        });
-        views.push(InputView {
-            view,
-            photo: decoded,
-            landmarks,
-            focal_px: focal,
-            yaw_deg: v.yaw_deg,
-        });
-    }
+    let photos = photo::decode_many(request.views.len(), limits, |i| {
+        photo_bytes(i, &request.views[i].photo)
+    })
+    .map_err(|e| match e {
+        ManyError::Read { error, .. } => error,
+        ManyError::Decode { at, error } => {
+            let reference = &request.views[at].photo;
+            BadInput(format!("views[{at}].photo ({reference}): {error}")).into()
+        }
+    })?;
+    let views = request
+        .views
+        .iter()
+        .zip(checked)
+        .zip(photos)
+        .map(|((v, view), decoded)| {
+            let landmarks = v
+                .landmarks
+                .iter()
+                .map(|(name, &[x, y])| (name.clone(), Point2::new(x, y)))
+                .collect();
+            let focal_px = v.focal_px.or_else(|| {
+                decoded
+                    .metadata
+                    .focal_px(decoded.image.width(), decoded.image.height())
+            });
+            InputView {
+                view,
+                photo: decoded,
+                landmarks,
+                focal_px,
+                yaw_deg: v.yaw_deg,
+            }
+        })
+        .collect();
     Ok(Input { views })
 }
 
@@ -507,4 +521,41 @@ pub fn command(request_path: &Path, out: &Path, json: bool) -> anyhow::Result<()
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> (FitRequest, std::path::PathBuf) {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("api/examples/sample-subject");
+        let request = serde_json::from_slice(&std::fs::read(dir.join("request.json")).unwrap());
+        (request.unwrap(), dir)
+    }
+
+    #[test]
+    fn the_first_view_at_fault_is_named() {
+        let (request, dir) = sample();
+        let limits = PhotoLimits::default();
+        // View 1's photo is empty and view 3's cannot be read: view 1 is named, though
+        // view 3 fails while view 1's group is still to be decoded.
+        let error = input(&request, &limits, |i, name| match i {
+            1 => Ok(Vec::new()),
+            3 => anyhow::bail!("views[3].photo: unreadable"),
+            _ => Ok(std::fs::read(dir.join(name))?),
+        })
+        .err()
+        .unwrap();
+        let message = format!("{error:#}");
+        assert!(message.starts_with("views[1].photo"), "{message}");
+        assert!(error.downcast_ref::<BadInput>().is_some());
+        // Only view 3 at fault: its read error, as it was given.
+        let error = input(&request, &limits, |i, name| match i {
+            3 => anyhow::bail!("views[3].photo: unreadable"),
+            _ => Ok(std::fs::read(dir.join(name))?),
+        })
+        .err()
+        .unwrap();
+        assert_eq!(format!("{error:#}"), "views[3].photo: unreadable");
+    }
 }

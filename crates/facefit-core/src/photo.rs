@@ -25,6 +25,7 @@ use image::{
     ColorType, DynamicImage, ExtendedColorType, ImageDecoder, ImageEncoder, ImageError,
     ImageFormat, ImageReader,
 };
+use rayon::prelude::*;
 
 /// An RGB image in linear light (not sRGB), f32 per channel, rows top to bottom: what the
 /// fitting stages compute with (texture fusion samples and blends in linear light).
@@ -73,12 +74,20 @@ impl LinearRgb {
     /// The image as 8-bit sRGB (RGB triples, rows top to bottom): each channel clamped to
     /// [0, 1] (NaN as 0), encoded with the exact sRGB curve and rounded to the nearest
     /// code, so [`LinearRgb::from_srgb8`] followed by this gives the bytes back unchanged.
+    /// Encoded in parallel, in runs of pixels (a 2048² texture in about half the time).
     pub fn to_srgb8(&self) -> Vec<u8> {
+        const RUN: usize = 1 << 16;
         let encoder = Srgb8Encoder::get();
-        let mut out = Vec::with_capacity(self.pixels.len() * 3);
-        for p in &self.pixels {
-            out.extend(p.map(|c| encoder.encode(c)));
-        }
+        let mut out = vec![0u8; self.pixels.len() * 3];
+        out.par_chunks_mut(3 * RUN)
+            .zip(self.pixels.par_chunks(RUN))
+            .for_each(|(out, pixels)| {
+                for (o, p) in out.chunks_exact_mut(3).zip(pixels) {
+                    for (o, &c) in o.iter_mut().zip(p) {
+                        *o = encoder.encode(c);
+                    }
+                }
+            });
         out
     }
 }
@@ -776,6 +785,77 @@ pub fn decode(bytes: &[u8], limits: &PhotoLimits) -> Result<Photo, PhotoError> {
         format: upright.format,
         warnings: upright.warnings,
     })
+}
+
+/// Why [`decode_many`] stopped, at the photo of index `at`.
+#[derive(Debug)]
+pub enum ManyError<E> {
+    /// `read` failed.
+    Read { at: usize, error: E },
+    /// The photo is refused.
+    Decode { at: usize, error: PhotoError },
+}
+
+/// Decodes `count` photos whose bytes `read(i)` returns, into a photo per index in order;
+/// on failure, the first photo at fault in that order (as decoding them one after
+/// another would).
+///
+/// The photos are read one after another and decoded in parallel, in groups of
+/// consecutive photos whose pixels (by their headers) add up to at most what one photo
+/// may have (`limits.max_pixels`): the decoders together never hold more than one photo
+/// of the largest size allowed would, and a group's bytes are dropped once it is
+/// decoded. A header that does not read counts as the largest photo: it is decoded
+/// alone, and the decoder says what is wrong.
+pub fn decode_many<E>(
+    count: usize,
+    limits: &PhotoLimits,
+    mut read: impl FnMut(usize) -> Result<Vec<u8>, E>,
+) -> Result<Vec<Photo>, ManyError<E>> {
+    let mut photos = Vec::with_capacity(count);
+    let mut group: Vec<Vec<u8>> = Vec::new();
+    let mut group_pixels = 0u64;
+    let decode_group = |group: &mut Vec<Vec<u8>>, photos: &mut Vec<Photo>| {
+        let decoded: Vec<_> = group
+            .par_iter()
+            .map(|bytes| decode(bytes, limits))
+            .collect();
+        group.clear();
+        for photo in decoded {
+            let at = photos.len();
+            photos.push(photo.map_err(|error| ManyError::Decode { at, error })?);
+        }
+        Ok(())
+    };
+    for at in 0..count {
+        let bytes = match read(at) {
+            Ok(bytes) => bytes,
+            Err(error) => {
+                // An earlier photo's fault comes first.
+                decode_group(&mut group, &mut photos)?;
+                return Err(ManyError::Read { at, error });
+            }
+        };
+        let pixels = dimensions(&bytes)
+            .map_or(u64::MAX, |(w, h)| u64::from(w) * u64::from(h))
+            .min(limits.max_pixels);
+        if group_pixels + pixels > limits.max_pixels {
+            decode_group(&mut group, &mut photos)?;
+            group_pixels = 0;
+        }
+        group.push(bytes);
+        group_pixels += pixels;
+    }
+    decode_group(&mut group, &mut photos)?;
+    Ok(photos)
+}
+
+/// A photo's width and height as its header states them (before EXIF orientation), read
+/// without decoding the pixels; `None` if the format or header is not one [`decode`] reads.
+pub fn dimensions(bytes: &[u8]) -> Option<(u32, u32)> {
+    let format = sniff_format(bytes).ok()?;
+    ImageReader::with_format(Cursor::new(bytes), format.image_format())
+        .into_dimensions()
+        .ok()
 }
 
 /// Re-encodes decoded pixels as an 8-bit RGB PNG: lossless for 8-bit content and with no

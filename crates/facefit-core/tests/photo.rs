@@ -7,8 +7,9 @@ use std::time::Instant;
 
 use exif::{Field, In, Rational, Tag, Value};
 use facefit_core::photo::{
-    BitDepth, LinearRgb, Photo, PhotoError, PhotoFormat, PhotoLimits, PhotoWarning, SrgbImage,
-    decode, encode_png, linear_to_srgb, srgb_to_linear, strip_metadata,
+    BitDepth, LinearRgb, ManyError, Photo, PhotoError, PhotoFormat, PhotoLimits, PhotoWarning,
+    SrgbImage, decode, decode_many, dimensions, encode_png, linear_to_srgb, srgb_to_linear,
+    strip_metadata,
 };
 use image::codecs::jpeg::JpegEncoder;
 use image::codecs::png::PngEncoder;
@@ -412,6 +413,13 @@ fn every_srgb8_code_round_trips_through_linear_light() {
         pixels: vec![[-0.5, 2.0, f32::NAN], [f32::INFINITY, 1e-9, 0.5]],
     };
     assert_eq!(odd.to_srgb8(), vec![0, 255, 0, 255, 0, 188]);
+    // An image of several of the encoder's parallel runs (and a part of one), each code
+    // in its own place: every pixel comes back where it was.
+    let (w, h) = (389u32, 401u32);
+    let codes: Vec<u8> = (0..w * h * 3)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 24) as u8)
+        .collect();
+    assert_eq!(LinearRgb::from_srgb8(w, h, &codes).to_srgb8(), codes);
 }
 
 #[test]
@@ -1234,4 +1242,92 @@ fn an_upright_jpeg_is_stripped_losslessly_and_keeps_its_compressed_data() {
     assert_eq!(clean.bytes, jpeg);
     assert_eq!(decoded(&clean.bytes).image, decoded(&tagged).image);
     assert_eq!((clean.width, clean.height), (96, 64));
+}
+
+#[test]
+fn dimensions_come_from_the_header_alone() {
+    let image = DynamicImage::ImageRgb8(varied_rgb(37, 23));
+    assert_eq!(dimensions(&jpeg_of(&image, 90)), Some((37, 23)));
+    assert_eq!(dimensions(&png_of(&image)), Some((37, 23)));
+    // A header claiming 30000 × 30000 over a few bytes of pixels: read, not decoded.
+    assert_eq!(
+        dimensions(&png_claiming(30_000, 30_000)),
+        Some((30_000, 30_000))
+    );
+    assert_eq!(
+        dimensions(&jpeg_claiming(&jpeg_of(&image, 90), 4000, 3000)),
+        Some((4000, 3000))
+    );
+    for junk in [&b""[..], b"GIF89a", b"\x89PNG\r\n\x1a\n"] {
+        assert_eq!(dimensions(junk), None);
+    }
+}
+
+#[test]
+fn decode_many_keeps_the_order_and_names_the_first_photo_at_fault() {
+    let photos: Vec<Vec<u8>> = (0..5u32)
+        .map(|i| {
+            let image = DynamicImage::ImageRgb8(varied_rgb(20 + 3 * i, 10 + i));
+            if i % 2 == 0 {
+                jpeg_of(&image, 90)
+            } else {
+                png_of(&image)
+            }
+        })
+        .collect();
+    let one_by_one: Vec<Photo> = photos.iter().map(|b| decoded(b)).collect();
+    let largest = 32 * 14;
+    // All in one group, two or so per group, one per group.
+    for max_pixels in [50_000_000, 2 * largest, largest] {
+        let limits = PhotoLimits {
+            max_pixels,
+            ..PhotoLimits::default()
+        };
+        let many = decode_many(5, &limits, |i| Ok::<_, ()>(photos[i].clone())).unwrap();
+        assert_eq!(many, one_by_one, "{max_pixels} pixels per group");
+    }
+    let limits = PhotoLimits::default();
+    // Photo 1 is empty and photo 3 cannot be read: photo 1 is named, though photo 3
+    // fails while photo 1's group is still to be decoded.
+    let read = |i: usize| match i {
+        1 => Ok(Vec::new()),
+        3 => Err("unreadable"),
+        _ => Ok(photos[i].clone()),
+    };
+    assert!(matches!(
+        decode_many(5, &limits, read),
+        Err(ManyError::Decode {
+            at: 1,
+            error: PhotoError::Empty
+        })
+    ));
+    let read = |i: usize| {
+        if i == 3 {
+            Err("unreadable")
+        } else {
+            Ok(photos[i].clone())
+        }
+    };
+    assert!(matches!(
+        decode_many(5, &limits, read),
+        Err(ManyError::Read {
+            at: 3,
+            error: "unreadable"
+        })
+    ));
+    // A decompression bomb's header counts as its size, so it is decoded (refused) alone.
+    let read = |i: usize| {
+        Ok::<_, ()>(if i == 4 {
+            png_claiming(30_000, 30_000)
+        } else {
+            photos[i].clone()
+        })
+    };
+    assert!(matches!(
+        decode_many(5, &limits, read),
+        Err(ManyError::Decode {
+            at: 4,
+            error: PhotoError::TooManyPixels { .. }
+        })
+    ));
 }
