@@ -14,6 +14,7 @@ use json::mesh::{Mode, MorphTarget as TargetAccessors, Primitive, Semantic};
 use json::texture::{MagFilter, MinFilter, WrappingMode};
 use json::validation::{Checked, USize64};
 use json::{Accessor, Index, Value};
+use rayon::prelude::*;
 use serde_json::json;
 
 use crate::mesh::{Material, Mesh, MeshError};
@@ -215,11 +216,16 @@ pub fn write_glb(mesh: &Mesh, options: &GlbOptions) -> Result<Vec<u8>, ExportErr
     let mut glb = Builder::default();
     let width = IndexWidth::for_vertex_count(mesh.vertex_count());
     let attributes = glb.vertex_attributes(mesh, regions)?;
-    let targets: Vec<TargetAccessors> = mesh
+    // The targets' data is laid out in parallel and appended in order.
+    let packed: Vec<PackedTarget> = mesh
         .morph_targets
-        .iter()
+        .par_iter()
+        .map(|t| PackedTarget::new(mesh, &t.deltas, width))
+        .collect();
+    let targets: Vec<TargetAccessors> = packed
+        .into_iter()
         .map(|t| TargetAccessors {
-            positions: Some(glb.morph_target(mesh, &t.deltas, width)),
+            positions: Some(glb.morph_target(t, width)),
             normals: None,
             tangents: None,
         })
@@ -462,6 +468,14 @@ impl IndexWidth {
         }
     }
 
+    /// Bytes per index.
+    fn bytes(self) -> usize {
+        match self {
+            IndexWidth::U16 => 2,
+            IndexWidth::U32 => 4,
+        }
+    }
+
     fn component_type(self) -> ComponentType {
         match self {
             IndexWidth::U16 => ComponentType::U16,
@@ -472,34 +486,92 @@ impl IndexWidth {
     /// Little-endian bytes of `indices`, each below the vertex count this width was
     /// chosen for.
     fn encode(self, indices: impl Iterator<Item = u32>) -> Vec<u8> {
+        let mut out = Vec::with_capacity(indices.size_hint().0 * self.bytes());
         match self {
-            IndexWidth::U16 => indices.flat_map(|i| (i as u16).to_le_bytes()).collect(),
-            IndexWidth::U32 => indices.flat_map(u32::to_le_bytes).collect(),
+            IndexWidth::U16 => {
+                indices.for_each(|i| out.extend_from_slice(&(i as u16).to_le_bytes()))
+            }
+            IndexWidth::U32 => indices.for_each(|i| out.extend_from_slice(&i.to_le_bytes())),
         }
+        out
     }
 }
 
 /// Little-endian bytes of float vectors.
 fn f32_bytes<const N: usize>(values: &[[f32; N]]) -> Vec<u8> {
-    values
-        .iter()
-        .flatten()
-        .flat_map(|c| c.to_le_bytes())
-        .collect()
+    let mut out = Vec::with_capacity(values.len() * N * 4);
+    for c in values.iter().flatten() {
+        out.extend_from_slice(&c.to_le_bytes());
+    }
+    out
 }
 
-/// Component-wise `min` and `max` of `values` (not empty) as accessor JSON; each f32 is
-/// written as the f64 of the same value, so it matches the data exactly.
+/// Component-wise `min` and `max` of `values` (not empty, finite) as accessor JSON; each
+/// f32 is written as the f64 of the same value, so it matches the data exactly.
 fn bounds(values: &[[f32; 3]]) -> (Value, Value) {
     let mut lo = values[0];
     let mut hi = values[0];
     for v in values {
         for k in 0..3 {
-            lo[k] = lo[k].min(v[k]);
-            hi[k] = hi[k].max(v[k]);
+            // Plain comparisons (the values are finite), which vectorise where
+            // `f32::min`'s NaN rule does not.
+            lo[k] = if v[k] < lo[k] { v[k] } else { lo[k] };
+            hi[k] = if v[k] > hi[k] { v[k] } else { hi[k] };
         }
     }
     (json!(lo.map(f64::from)), json!(hi.map(f64::from)))
+}
+
+/// A morph target's POSITION data, per render vertex, as the BIN chunk stores it.
+///
+/// Sparse when fewer than half of the render vertices move (the base has no buffer view,
+/// so it reads as zeros), dense otherwise. `min_max` is over the effective dense values,
+/// as glTF requires.
+struct PackedTarget {
+    /// Render vertices.
+    count: usize,
+    min_max: (Value, Value),
+    data: TargetData,
+}
+
+enum TargetData {
+    /// Every render vertex's delta (little-endian f32 triples).
+    Dense(Vec<u8>),
+    /// The moved render vertices' indices (at the mesh's index width) and their deltas.
+    Sparse { moved: Vec<u8>, values: Vec<u8> },
+}
+
+impl PackedTarget {
+    /// `deltas` (one per position, finite: [`Mesh::validate`]) expanded per render vertex.
+    fn new(mesh: &Mesh, deltas: &[nalgebra::Vector3<f32>], width: IndexWidth) -> PackedTarget {
+        let dense: Vec<[f32; 3]> = mesh
+            .vertex_position
+            .iter()
+            .map(|&p| deltas[p as usize].into())
+            .collect();
+        let min_max = bounds(&dense);
+        let mut moved: Vec<u32> = (0..dense.len() as u32)
+            .filter(|&v| dense[v as usize] != [0.0; 3])
+            .collect();
+        let data = if moved.len() * 2 >= dense.len() {
+            TargetData::Dense(f32_bytes(&dense))
+        } else {
+            if moved.is_empty() {
+                // A sparse accessor needs at least one entry: store vertex 0's zero delta.
+                moved.push(0);
+            }
+            let values: Vec<[f32; 3]> = moved.iter().map(|&v| dense[v as usize]).collect();
+            TargetData::Sparse {
+                moved: width.encode(moved.iter().copied()),
+                values: f32_bytes(&values),
+            }
+        };
+        PackedTarget {
+            count: dense.len(),
+            min_max,
+            data,
+        }
+    }
 }
 
 /// The glTF JSON being built and the BIN chunk its buffer views point into.
@@ -612,46 +684,33 @@ impl Builder {
         Ok(attributes)
     }
 
-    /// A POSITION morph accessor from per-position `deltas`, expanded per render vertex.
-    ///
-    /// Sparse when fewer than half of the render vertices move (the base has no buffer
-    /// view, so it reads as zeros), dense otherwise. `min`/`max` are over the effective
-    /// dense values, as glTF requires.
-    fn morph_target(
-        &mut self,
-        mesh: &Mesh,
-        deltas: &[nalgebra::Vector3<f32>],
-        width: IndexWidth,
-    ) -> Index<Accessor> {
-        let dense: Vec<[f32; 3]> = mesh
-            .vertex_position
-            .iter()
-            .map(|&p| deltas[p as usize].into())
-            .collect();
-        let min_max = Some(bounds(&dense));
-        let mut moved: Vec<u32> = (0..dense.len() as u32)
-            .filter(|&v| dense[v as usize] != [0.0; 3])
-            .collect();
-        if moved.len() * 2 >= dense.len() {
-            let view = self.view(&f32_bytes(&dense), Some(12), Some(Target::ArrayBuffer));
-            return self.accessor(
-                Some(view),
-                dense.len(),
-                ComponentType::F32,
-                Type::Vec3,
-                min_max,
-                None,
-            );
-        }
-        if moved.is_empty() {
-            // A sparse accessor needs at least one entry: store vertex 0's zero delta.
-            moved.push(0);
-        }
-        let values: Vec<[f32; 3]> = moved.iter().map(|&v| dense[v as usize]).collect();
-        let indices = self.view(&width.encode(moved.iter().copied()), None, None);
-        let values = self.view(&f32_bytes(&values), None, None);
+    /// The POSITION morph accessor of a target laid out by [`PackedTarget::new`].
+    fn morph_target(&mut self, target: PackedTarget, width: IndexWidth) -> Index<Accessor> {
+        let PackedTarget {
+            count,
+            min_max,
+            data,
+        } = target;
+        let min_max = Some(min_max);
+        let (moved, values) = match data {
+            TargetData::Dense(values) => {
+                let view = self.view(&values, Some(12), Some(Target::ArrayBuffer));
+                return self.accessor(
+                    Some(view),
+                    count,
+                    ComponentType::F32,
+                    Type::Vec3,
+                    min_max,
+                    None,
+                );
+            }
+            TargetData::Sparse { moved, values } => (moved, values),
+        };
+        let entries = values.len() / 12;
+        let indices = self.view(&moved, None, None);
+        let values = self.view(&values, None, None);
         let sparse = sparse::Sparse {
-            count: USize64::from(moved.len()),
+            count: USize64::from(entries),
             indices: sparse::Indices {
                 buffer_view: indices,
                 byte_offset: USize64(0),
@@ -670,7 +729,7 @@ impl Builder {
         };
         self.accessor(
             None,
-            dense.len(),
+            count,
             ComponentType::F32,
             Type::Vec3,
             min_max,
