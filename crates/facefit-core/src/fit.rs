@@ -385,7 +385,7 @@ pub fn previews<T: Send>(
     views: &[FitView<'_>],
     finish: impl Fn(SrgbImage) -> T + Sync,
 ) -> Vec<(String, T)> {
-    use crate::raster::{rasterize, sample_bilinear};
+    use crate::raster::{rasterize, rasterize_depth, sample_bilinear};
     use rayon::prelude::*;
     let head = &fit.head;
     let mesh = &head.mesh;
@@ -400,11 +400,15 @@ pub fn previews<T: Send>(
         let mut image = input.photo.clone();
         let camera = &recovered.camera;
         let view = camera.raster_view(image.width(), image.height());
-        let Ok(raster) = rasterize(positions, &triangles, &view, true) else {
+        // The z-buffer's visibility rule as a map (the texture fusion's): a depth-only
+        // raster of the head's extent, without the full raster's barycentrics.
+        let tolerance = 0.002;
+        let Ok(depth) = rasterize_depth(positions, &triangles, &view, true, false) else {
             return None;
         };
+        let visible = depth.visibility(tolerance);
+        drop(depth);
         // Edges of skin triangles whose midpoint the camera sees.
-        let tolerance = 0.002;
         for (_, tri) in triangles.iter().enumerate().filter(|&(t, _)| skin(t)) {
             for (a, b) in [(tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])] {
                 // Each inner edge once: its two triangles list it in opposite directions.
@@ -412,7 +416,10 @@ pub fn previews<T: Send>(
                     continue;
                 }
                 let (pa, pb) = (positions[a as usize], positions[b as usize]);
-                if !raster.is_visible(&view, &nalgebra::center(&pa, &pb), tolerance) {
+                let seen = view
+                    .project(&nalgebra::center(&pa, &pb))
+                    .is_some_and(|(q, z)| visible.is_visible(q.x as f32, q.y as f32, z as f32));
+                if !seen {
                     continue;
                 }
                 if let (Some(qa), Some(qb)) = (camera.project(&pa), camera.project(&pb)) {
