@@ -537,11 +537,11 @@ mod tests {
     fn the_first_view_at_fault_is_named() {
         let (request, dir) = sample();
         let limits = PhotoLimits::default();
-        // View 1's photo is empty and view 3's cannot be read: view 1 is named, though
-        // view 3 fails while view 1's group is still to be decoded.
+        // View 1's photo is empty and view 2's cannot be read: view 1 is named, though
+        // view 2 fails while view 1's photo is still to be decoded.
         let error = input(&request, &limits, |i, name| match i {
             1 => Ok(Vec::new()),
-            3 => anyhow::bail!("views[3].photo: unreadable"),
+            2 => anyhow::bail!("views[2].photo: unreadable"),
             _ => Ok(std::fs::read(dir.join(name))?),
         })
         .err()

@@ -804,8 +804,9 @@ pub enum ManyError<E> {
 /// consecutive photos whose pixels (by their headers) add up to at most what one photo
 /// may have (`limits.max_pixels`): the decoders together never hold more than one photo
 /// of the largest size allowed would, and a group's bytes are dropped once it is
-/// decoded. A header that does not read counts as the largest photo: it is decoded
-/// alone, and the decoder says what is wrong.
+/// decoded. A header that does not read, or a file over `limits.max_bytes`, counts as
+/// the largest photo: it is decoded alone, and the decoder says what is wrong. Every
+/// photo counts as at least one pixel.
 pub fn decode_many<E>(
     count: usize,
     limits: &PhotoLimits,
@@ -835,10 +836,12 @@ pub fn decode_many<E>(
                 return Err(ManyError::Read { at, error });
             }
         };
-        let pixels = dimensions(&bytes)
+        let header = (bytes.len() <= limits.max_bytes).then(|| dimensions(&bytes));
+        let pixels = header
+            .flatten()
             .map_or(u64::MAX, |(w, h)| u64::from(w) * u64::from(h))
-            .min(limits.max_pixels);
-        if group_pixels + pixels > limits.max_pixels {
+            .clamp(1, limits.max_pixels.max(1));
+        if group_pixels.saturating_add(pixels) > limits.max_pixels {
             decode_group(&mut group, &mut photos)?;
             group_pixels = 0;
         }
@@ -850,7 +853,9 @@ pub fn decode_many<E>(
 }
 
 /// A photo's width and height as its header states them (before EXIF orientation), read
-/// without decoding the pixels; `None` if the format or header is not one [`decode`] reads.
+/// without decoding the pixels (the JPEG reader copies the file first, so call it on a
+/// file within the size limit); `None` if the format or header is not one [`decode`]
+/// reads.
 pub fn dimensions(bytes: &[u8]) -> Option<(u32, u32)> {
     let format = sniff_format(bytes).ok()?;
     ImageReader::with_format(Cursor::new(bytes), format.image_format())

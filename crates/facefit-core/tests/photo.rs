@@ -1287,11 +1287,12 @@ fn decode_many_keeps_the_order_and_names_the_first_photo_at_fault() {
         assert_eq!(many, one_by_one, "{max_pixels} pixels per group");
     }
     let limits = PhotoLimits::default();
-    // Photo 1 is empty and photo 3 cannot be read: photo 1 is named, though photo 3
-    // fails while photo 1's group is still to be decoded.
+    // Photo 1 is empty (its header does not read, so it makes a group alone) and photo 2
+    // cannot be read: photo 1's group is still to be decoded when the read fails, and its
+    // fault comes first.
     let read = |i: usize| match i {
         1 => Ok(Vec::new()),
-        3 => Err("unreadable"),
+        2 => Err("unreadable"),
         _ => Ok(photos[i].clone()),
     };
     assert!(matches!(
@@ -1299,6 +1300,21 @@ fn decode_many_keeps_the_order_and_names_the_first_photo_at_fault() {
         Err(ManyError::Decode {
             at: 1,
             error: PhotoError::Empty
+        })
+    ));
+    // Photo 1 is truncated (its header reads, so it shares a group with photos 0 and 2)
+    // and photo 3 cannot be read: photo 1 is named.
+    let truncated = photos[0][..photos[0].len() - 2].to_vec();
+    let read = |i: usize| match i {
+        1 => Ok(truncated.clone()),
+        3 => Err("unreadable"),
+        _ => Ok(photos[i].clone()),
+    };
+    assert!(matches!(
+        decode_many(5, &limits, read),
+        Err(ManyError::Decode {
+            at: 1,
+            error: PhotoError::Corrupt(_)
         })
     ));
     let read = |i: usize| {

@@ -468,14 +468,6 @@ impl IndexWidth {
         }
     }
 
-    /// Bytes per index.
-    fn bytes(self) -> usize {
-        match self {
-            IndexWidth::U16 => 2,
-            IndexWidth::U32 => 4,
-        }
-    }
-
     fn component_type(self) -> ComponentType {
         match self {
             IndexWidth::U16 => ComponentType::U16,
@@ -486,7 +478,7 @@ impl IndexWidth {
     /// Little-endian bytes of `indices`, each below the vertex count this width was
     /// chosen for.
     fn encode(self, indices: impl Iterator<Item = u32>) -> Vec<u8> {
-        let mut out = Vec::with_capacity(indices.size_hint().0 * self.bytes());
+        let mut out = Vec::with_capacity(indices.size_hint().0 * self.component_type().size());
         match self {
             IndexWidth::U16 => {
                 indices.for_each(|i| out.extend_from_slice(&(i as u16).to_le_bytes()))
