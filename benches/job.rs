@@ -14,7 +14,6 @@ use std::path::Path;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use facefit_core::fit::{self, FitOptions, FitView};
-use facefit_core::gltf::TextureImage;
 use facefit_core::landmarks::View;
 use facefit_core::photo::{self, LinearRgb, Photo, PhotoLimits};
 use nalgebra::Point2;
@@ -87,18 +86,15 @@ fn job(scheme: &str, shots: &[Shot], format: &str, out: &Path) -> fit::Fit {
     let fitted = fit::fit(scheme, &views, &FitOptions::default(), |_, _| true)
         .unwrap()
         .unwrap();
-    let texture = encode(&fitted.texture.texture, format);
     let mime_type = if format == "jpeg" {
         "image/jpeg"
     } else {
         "image/png"
     };
-    let glb = fitted
-        .glb(
-            TextureImage {
-                mime_type,
-                bytes: &texture,
-            },
+    // As `facefit fit`: the texture encoded while the GLB's geometry is laid out.
+    let (glb, texture) = fitted
+        .glb_encoding(
+            || (mime_type, encode(&fitted.texture.texture, format)),
             true,
         )
         .unwrap();

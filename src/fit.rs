@@ -11,7 +11,6 @@ use anyhow::Context;
 use facefit_core::deform::Method;
 use facefit_core::expressions::{ExpressionOptions, ShapeNames};
 use facefit_core::fit::{self, Fit, FitOptions, FitView};
-use facefit_core::gltf::TextureImage;
 use facefit_core::landmarks::View;
 use facefit_core::photo::{self, ManyError, Photo, PhotoLimits};
 use facefit_core::texture::{TextureConfig, UvMode};
@@ -260,23 +259,18 @@ pub fn run(
     };
 
     let glb_start = Instant::now();
-    let (texture, mime, ext) = match options.texture_format {
-        "jpeg" => (
-            photo::encode_jpeg(&fitted.texture.texture, 90),
-            "image/jpeg",
-            "jpg",
-        ),
-        _ => (
-            photo::encode_png(&fitted.texture.texture),
-            "image/png",
-            "png",
-        ),
-    };
-    let glb = fitted
-        .glb(
-            TextureImage {
-                mime_type: mime,
-                bytes: &texture,
+    let jpeg = options.texture_format == "jpeg";
+    let ext = if jpeg { "jpg" } else { "png" };
+    // The texture is encoded while the GLB's geometry is laid out.
+    let (glb, texture) = fitted
+        .glb_encoding(
+            || {
+                let image = &fitted.texture.texture;
+                if jpeg {
+                    ("image/jpeg", photo::encode_jpeg(image, 90))
+                } else {
+                    ("image/png", photo::encode_png(image))
+                }
             },
             options.fit.animation,
         )

@@ -25,7 +25,9 @@ use nalgebra::{Point2, Vector3};
 use crate::camera::Camera;
 use crate::deform::{self, DeformConfig, DeformError, Deformation, Method};
 use crate::expressions::{self, ExpressionError, ExpressionOptions};
-use crate::gltf::{ExportError, GlbOptions, LandmarkSet, TextureImage, write_glb};
+use crate::gltf::{
+    ExportError, GlbOptions, LandmarkSet, TextureImage, write_glb, write_glb_encoding,
+};
 use crate::landmarks::View;
 use crate::multiview::{
     self, Reconstruction, ShapeModel, SolveConfig, SolveError, ViewObservations,
@@ -319,6 +321,44 @@ impl Fit {
     /// targets, the clip that cycles the six expressions (if asked for and made), and
     /// `texture` (already encoded) on the skin material.
     pub fn glb(&self, texture: TextureImage<'_>, animation: bool) -> Result<Vec<u8>, ExportError> {
+        let skin: Vec<(usize, TextureImage)> =
+            self.skin_materials().map(|i| (i, texture)).collect();
+        self.with_glb_options(&skin, animation, write_glb)
+    }
+
+    /// [`Fit::glb`] with the texture encoded by `encode` (its MIME type and bytes) while
+    /// the GLB's vertex data and morph targets are laid out, side by side: the same GLB,
+    /// and the encoded texture.
+    pub fn glb_encoding(
+        &self,
+        encode: impl FnOnce() -> (&'static str, Vec<u8>) + Send,
+        animation: bool,
+    ) -> Result<(Vec<u8>, Vec<u8>), ExportError> {
+        let skin: Vec<usize> = self.skin_materials().collect();
+        self.with_glb_options(&[], animation, |mesh, options| {
+            write_glb_encoding(mesh, options, &skin, encode)
+        })
+    }
+
+    /// The indices of the materials the texture goes on.
+    fn skin_materials(&self) -> impl Iterator<Item = usize> + '_ {
+        self.head
+            .mesh
+            .materials
+            .iter()
+            .enumerate()
+            .filter(|(_, m)| m.name == "skin")
+            .map(|(i, _)| i)
+    }
+
+    /// `write(mesh, options)` with the head's GLB options: `_REGION`, the input scheme's
+    /// fitted landmarks, `textures`, and the expression clip if asked for and made.
+    fn with_glb_options<T>(
+        &self,
+        textures: &[(usize, TextureImage)],
+        animation: bool,
+        write: impl FnOnce(&crate::mesh::Mesh, &GlbOptions) -> T,
+    ) -> T {
         let head = &self.head;
         let regions = head.region_ids();
         let points = head
@@ -331,25 +371,17 @@ impl Fit {
             scheme: &self.scheme,
             points,
         }];
-        let skin: Vec<(usize, TextureImage)> = head
-            .mesh
-            .materials
-            .iter()
-            .enumerate()
-            .filter(|(_, m)| m.name == "skin")
-            .map(|(i, _)| (i, texture))
-            .collect();
         let clip = (animation && expressions::has_expressions(&head.mesh))
             .then(|| expressions::expression_cycle(&head.mesh));
         let options = GlbOptions {
             regions: (regions.len() == head.mesh.positions.len()).then_some(&regions[..]),
-            textures: &skin,
+            textures,
             landmarks: &landmarks,
             node_name: "head",
             animation: clip.as_ref(),
             ..GlbOptions::default()
         };
-        write_glb(&head.mesh, &options)
+        write(&head.mesh, &options)
     }
 }
 

@@ -10,7 +10,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use facefit_core::gltf::{
-    ExportError, GlbOptions, LandmarkSet, MorphAnimation, REGION_ATTRIBUTE, TextureImage, write_glb,
+    ExportError, GlbOptions, LandmarkSet, MorphAnimation, REGION_ATTRIBUTE, TextureImage,
+    write_glb, write_glb_encoding,
 };
 use facefit_core::{Material, Mesh, MeshError, MorphTarget, Part};
 use gltf::accessor::{DataType, sparse::IndexType};
@@ -1188,4 +1189,34 @@ fn gltf_validator_reports_no_errors_or_warnings() {
         report.lines().filter(|l| l.contains(": ok ")).count(),
         files.len()
     );
+}
+
+#[test]
+fn encoding_beside_the_geometry_writes_the_same_bytes() {
+    let mesh = cube();
+    let png = tiny_png();
+    let landmarks = landmark_sets();
+    let options = GlbOptions {
+        generator: "facefit-test",
+        scene_name: "test-scene",
+        node_name: "test-node",
+        mesh_name: "test-head",
+        regions: Some(&CUBE_REGIONS),
+        textures: &[],
+        landmarks: &landmarks,
+        animation: None,
+    };
+    let (glb, image) =
+        write_glb_encoding(&mesh, &options, &[0], || ("image/png", png.clone())).unwrap();
+    assert_eq!(image, png);
+    assert_eq!(glb, cube_glb(&mesh, &png, &landmarks));
+    // The encoded image is checked as a given one is.
+    assert!(matches!(
+        write_glb_encoding(&mesh, &options, &[0], || ("image/jpeg", png.clone())),
+        Err(ExportError::MimeMismatch { .. })
+    ));
+    assert!(matches!(
+        write_glb_encoding(&mesh, &options, &[7], || ("image/png", png.clone())),
+        Err(ExportError::TextureMaterialOutOfRange { material: 7, .. })
+    ));
 }

@@ -198,87 +198,161 @@ pub enum ExportError {
 ///   target `ELEMENT_ARRAY_BUFFER`, image and sparse views have no target.
 /// - The output is deterministic: the same input gives the same bytes.
 pub fn write_glb(mesh: &Mesh, options: &GlbOptions) -> Result<Vec<u8>, ExportError> {
-    mesh.validate()?;
-    if mesh.triangles.is_empty() {
-        return Err(ExportError::NoTriangles);
-    }
-    let regions = options
-        .regions
-        .map(|r| check_regions(mesh, r))
-        .transpose()?;
+    let geometry = Geometry::new(mesh, options)?;
     let textures = check_textures(mesh, options.textures)?;
-    let target_names = check_target_names(mesh)?;
-    let landmarks = landmarks_json(options.landmarks)?;
-    if let Some(clip) = options.animation {
-        check_animation(clip, mesh.morph_targets.len())?;
-    }
+    geometry.finish(mesh, options, &textures)
+}
 
-    let mut glb = Builder::default();
-    let width = IndexWidth::for_vertex_count(mesh.vertex_count());
-    let attributes = glb.vertex_attributes(mesh, regions)?;
-    // The targets' data is laid out in parallel and appended in order.
-    let packed: Vec<PackedTarget> = mesh
-        .morph_targets
-        .par_iter()
-        .map(|t| PackedTarget::new(mesh, &t.deltas, width))
-        .collect();
-    let targets: Vec<TargetAccessors> = packed
-        .into_iter()
-        .map(|t| TargetAccessors {
-            positions: Some(glb.morph_target(t, width)),
-            normals: None,
-            tangents: None,
+/// [`write_glb`] with the base-colour image of the materials `materials` (the same image
+/// for each) made by `encode` (its MIME type and bytes) while the vertex data and the
+/// morph targets are laid out, side by side (rayon::join). `options.textures` is
+/// ignored. Returns the GLB, the same bytes [`write_glb`] writes with that image, and the
+/// image.
+pub fn write_glb_encoding(
+    mesh: &Mesh,
+    options: &GlbOptions,
+    materials: &[usize],
+    encode: impl FnOnce() -> (&'static str, Vec<u8>) + Send,
+) -> Result<(Vec<u8>, Vec<u8>), ExportError> {
+    let ((mime_type, image), geometry) = rayon::join(encode, || Geometry::new(mesh, options));
+    let geometry = geometry?;
+    let textures: Vec<(usize, TextureImage)> = materials
+        .iter()
+        .map(|&m| {
+            let image = TextureImage {
+                mime_type,
+                bytes: &image,
+            };
+            (m, image)
         })
         .collect();
-    let default_material = glb.materials(mesh, &textures)?;
+    let checked = check_textures(mesh, &textures)?;
+    let glb = geometry.finish(mesh, options, &checked)?;
+    drop(textures);
+    Ok((glb, image))
+}
 
-    let mut primitives = Vec::with_capacity(mesh.parts.len());
-    for part in mesh.parts.iter().filter(|p| !p.triangles.is_empty()) {
-        let indices = mesh.triangles[part.triangles.clone()].iter().flatten();
-        let indices = glb.indices(indices.copied(), width);
-        let material = part
-            .material
-            .map_or(default_material, |m| Index::new(m as u32));
-        primitives.push(Primitive {
-            attributes: attributes.clone(),
+/// What a GLB holds before its materials: the checked mesh and options, and the
+/// builder with the vertex attributes and the morph targets laid out (these come first
+/// in the BIN chunk and need no texture).
+struct Geometry<'m> {
+    glb: Builder,
+    width: IndexWidth,
+    attributes: BTreeMap<Checked<Semantic>, Index<Accessor>>,
+    targets: Vec<TargetAccessors>,
+    target_names: Vec<&'m str>,
+    landmarks: Option<Value>,
+}
+
+impl<'m> Geometry<'m> {
+    fn new(mesh: &'m Mesh, options: &GlbOptions) -> Result<Geometry<'m>, ExportError> {
+        mesh.validate()?;
+        if mesh.triangles.is_empty() {
+            return Err(ExportError::NoTriangles);
+        }
+        let regions = options
+            .regions
+            .map(|r| check_regions(mesh, r))
+            .transpose()?;
+        let target_names = check_target_names(mesh)?;
+        let landmarks = landmarks_json(options.landmarks)?;
+        if let Some(clip) = options.animation {
+            check_animation(clip, mesh.morph_targets.len())?;
+        }
+
+        let mut glb = Builder::default();
+        let width = IndexWidth::for_vertex_count(mesh.vertex_count());
+        let attributes = glb.vertex_attributes(mesh, regions)?;
+        // The targets' data is laid out in parallel and appended in order.
+        let packed: Vec<PackedTarget> = mesh
+            .morph_targets
+            .par_iter()
+            .map(|t| PackedTarget::new(mesh, &t.deltas, width))
+            .collect();
+        let targets: Vec<TargetAccessors> = packed
+            .into_iter()
+            .map(|t| TargetAccessors {
+                positions: Some(glb.morph_target(t, width)),
+                normals: None,
+                tangents: None,
+            })
+            .collect();
+        Ok(Geometry {
+            glb,
+            width,
+            attributes,
+            targets,
+            target_names,
+            landmarks,
+        })
+    }
+
+    /// The materials (with `textures`, checked), primitives, scene and animation, and
+    /// the GLB.
+    fn finish(
+        self,
+        mesh: &Mesh,
+        options: &GlbOptions,
+        textures: &BTreeMap<usize, (&'static str, &[u8])>,
+    ) -> Result<Vec<u8>, ExportError> {
+        let Geometry {
+            mut glb,
+            width,
+            attributes,
+            targets,
+            target_names,
+            landmarks,
+        } = self;
+        let default_material = glb.materials(mesh, textures)?;
+
+        let mut primitives = Vec::with_capacity(mesh.parts.len());
+        for part in mesh.parts.iter().filter(|p| !p.triangles.is_empty()) {
+            let indices = mesh.triangles[part.triangles.clone()].iter().flatten();
+            let indices = glb.indices(indices.copied(), width);
+            let material = part
+                .material
+                .map_or(default_material, |m| Index::new(m as u32));
+            primitives.push(Primitive {
+                attributes: attributes.clone(),
+                extensions: None,
+                // glTF primitives have no name; the part's name travels in extras.
+                extras: Some(raw(&json!({ "name": part.name }))),
+                indices: Some(indices),
+                material: Some(material),
+                mode: Checked::Valid(Mode::Triangles),
+                targets: (!targets.is_empty()).then(|| targets.clone()),
+            });
+        }
+        let has_targets = !targets.is_empty();
+        let mesh_index = glb.root.push(json::Mesh {
             extensions: None,
-            // glTF primitives have no name; the part's name travels in extras.
-            extras: Some(raw(&json!({ "name": part.name }))),
-            indices: Some(indices),
-            material: Some(material),
-            mode: Checked::Valid(Mode::Triangles),
-            targets: (!targets.is_empty()).then(|| targets.clone()),
+            extras: has_targets.then(|| raw(&json!({ "targetNames": target_names }))),
+            name: Some(options.mesh_name.to_string()),
+            primitives,
+            weights: has_targets.then(|| vec![0.0; targets.len()]),
         });
+        let node = glb.root.push(json::Node {
+            mesh: Some(mesh_index),
+            name: Some(options.node_name.to_string()),
+            ..Default::default()
+        });
+        if let Some(clip) = options.animation {
+            glb.animation(clip, node);
+        }
+        let scene = glb.root.push(json::Scene {
+            extensions: None,
+            extras: None,
+            name: Some(options.scene_name.to_string()),
+            nodes: vec![node],
+        });
+        glb.root.scene = Some(scene);
+        glb.root.asset = json::Asset {
+            generator: Some(options.generator.to_string()),
+            extras: landmarks.map(|l| raw(&json!({ "facefit": { "landmarks": l } }))),
+            ..Default::default()
+        };
+        glb.finish()
     }
-    let has_targets = !targets.is_empty();
-    let mesh_index = glb.root.push(json::Mesh {
-        extensions: None,
-        extras: has_targets.then(|| raw(&json!({ "targetNames": target_names }))),
-        name: Some(options.mesh_name.to_string()),
-        primitives,
-        weights: has_targets.then(|| vec![0.0; targets.len()]),
-    });
-    let node = glb.root.push(json::Node {
-        mesh: Some(mesh_index),
-        name: Some(options.node_name.to_string()),
-        ..Default::default()
-    });
-    if let Some(clip) = options.animation {
-        glb.animation(clip, node);
-    }
-    let scene = glb.root.push(json::Scene {
-        extensions: None,
-        extras: None,
-        name: Some(options.scene_name.to_string()),
-        nodes: vec![node],
-    });
-    glb.root.scene = Some(scene);
-    glb.root.asset = json::Asset {
-        generator: Some(options.generator.to_string()),
-        extras: landmarks.map(|l| raw(&json!({ "facefit": { "landmarks": l } }))),
-        ..Default::default()
-    };
-    glb.finish()
 }
 
 /// Checks the per-position region ids and expands them to one per render vertex.
