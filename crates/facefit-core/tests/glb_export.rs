@@ -201,17 +201,24 @@ fn cube_glb(mesh: &Mesh, png: &[u8], landmarks: &[LandmarkSet]) -> Vec<u8> {
             bytes: png,
         },
     )];
-    let options = GlbOptions {
+    write_glb(mesh, &cube_options(&textures, landmarks)).expect("the cube exports")
+}
+
+/// The cube's export options: its regions, `textures` and `landmarks`.
+fn cube_options<'a>(
+    textures: &'a [(usize, TextureImage<'a>)],
+    landmarks: &'a [LandmarkSet<'a>],
+) -> GlbOptions<'a> {
+    GlbOptions {
         generator: "facefit-test",
         scene_name: "test-scene",
         node_name: "test-node",
         mesh_name: "test-head",
         regions: Some(&CUBE_REGIONS),
-        textures: &textures,
+        textures,
         landmarks,
         animation: None,
-    };
-    write_glb(mesh, &options).expect("the cube exports")
+    }
 }
 
 /// A flat grid facing +Z with more than 65 535 render vertices (so u32 indices), given
@@ -1196,16 +1203,7 @@ fn encoding_beside_the_geometry_writes_the_same_bytes() {
     let mesh = cube();
     let png = tiny_png();
     let landmarks = landmark_sets();
-    let options = GlbOptions {
-        generator: "facefit-test",
-        scene_name: "test-scene",
-        node_name: "test-node",
-        mesh_name: "test-head",
-        regions: Some(&CUBE_REGIONS),
-        textures: &[],
-        landmarks: &landmarks,
-        animation: None,
-    };
+    let options = cube_options(&[], &landmarks);
     let (glb, image) =
         write_glb_encoding(&mesh, &options, &[0], || ("image/png", png.clone())).unwrap();
     assert_eq!(image, png);
