@@ -846,7 +846,7 @@ pub fn decode_many<E>(
             group_pixels = 0;
         }
         group.push(bytes);
-        group_pixels += pixels;
+        group_pixels = group_pixels.saturating_add(pixels);
     }
     decode_group(&mut group, &mut photos)?;
     Ok(photos)
