@@ -216,19 +216,13 @@ pub fn write_glb_encoding(
 ) -> Result<(Vec<u8>, Vec<u8>), ExportError> {
     let ((mime_type, image), geometry) = rayon::join(encode, || Geometry::new(mesh, options));
     let geometry = geometry?;
+    let bytes = &image;
     let textures: Vec<(usize, TextureImage)> = materials
         .iter()
-        .map(|&m| {
-            let image = TextureImage {
-                mime_type,
-                bytes: &image,
-            };
-            (m, image)
-        })
+        .map(|&m| (m, TextureImage { mime_type, bytes }))
         .collect();
     let checked = check_textures(mesh, &textures)?;
     let glb = geometry.finish(mesh, options, &checked)?;
-    drop(textures);
     Ok((glb, image))
 }
 
