@@ -350,11 +350,21 @@ impl DepthRaster {
                 for y in r0..r1 {
                     let d = &self.depth[y * w..(y + 1) * w];
                     let (lo, hi) = (&mut lo[(y - r0) * w..][..w], &mut hi[(y - r0) * w..][..w]);
-                    for x in 0..w {
-                        let (a, b) = (x.saturating_sub(1), (x + 1).min(w - 1));
-                        let (l, m, r) = (d[a], d[x], d[b]);
+                    // The first and last columns repeat themselves as the missing
+                    // neighbour; the columns between take plain slices, which vectorise.
+                    let ends = [(0, d[0], d[0], d[1.min(w - 1)])];
+                    let last = [(w - 1, d[(w - 1).saturating_sub(1)], d[w - 1], d[w - 1])];
+                    for (x, l, m, r) in ends.into_iter().chain(last) {
                         lo[x] = l.min(m).min(r);
                         hi[x] = l.max(m).max(r);
+                    }
+                    if w > 2 {
+                        let (left, mid, right) = (&d[..w - 2], &d[1..w - 1], &d[2..]);
+                        let out = lo[1..w - 1].iter_mut().zip(&mut hi[1..w - 1]);
+                        for ((lo, hi), ((&l, &m), &r)) in out.zip(left.iter().zip(mid).zip(right)) {
+                            *lo = l.min(m).min(r);
+                            *hi = l.max(m).max(r);
+                        }
                     }
                 }
                 for (y, out) in (y0..y1).zip(band.chunks_mut(w)) {
@@ -364,13 +374,17 @@ impl DepthRaster {
                     let (ha, hm, hb) = (&hi[a * w..][..w], &hi[m * w..][..w], &hi[b * w..][..w]);
                     for x in 0..w {
                         let d_max = ha[x].max(hm[x]).max(hb[x]);
-                        if d_max == f32::INFINITY {
-                            continue;
-                        }
                         let d_min = la[x].min(lm[x]).min(lb[x]);
                         let (d_min, d_max) = (f64::from(d_min), f64::from(d_max));
                         let bias = Raster::SLOPE_BIAS_PX * (d_max - d_min) / 2.0;
-                        out[x] = (d_max + tolerance + bias) as f32;
+                        // Selected rather than branched on, so the loop vectorises (the
+                        // limit is NaN or infinite where the maximum is).
+                        let limit = (d_max + tolerance + bias) as f32;
+                        out[x] = if d_max == f64::INFINITY {
+                            f32::INFINITY
+                        } else {
+                            limit
+                        };
                     }
                 }
             },
