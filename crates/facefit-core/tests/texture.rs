@@ -836,6 +836,24 @@ fn bad_input_is_an_error_and_a_useless_view_a_warning() {
     assert_eq!(fused.provenance.views[1].valid_texels, 0);
     assert_eq!(fused.provenance.views[1].share, 0.0);
 
+    // A camera with the head in front of it but outside its photo (45° off its axis,
+    // from ten times as far): its z-buffer draws nothing, and the margins have nothing
+    // to cover.
+    let aside = Camera::look_at(
+        Point3::new(0.0, 0.0, 10.0 * DISTANCE),
+        Point3::new(10.0 * DISTANCE, 0.0, 0.0),
+        Vector3::y(),
+        FOCAL,
+        [f64::from(WIDTH) / 2.0, f64::from(HEIGHT) / 2.0],
+    );
+    let aside_view = ViewImage {
+        name: "aside",
+        camera: aside,
+        image: &photos[0].image,
+    };
+    let fused = run(&m.positions, &[views[0], aside_view], &config).unwrap();
+    assert_eq!(fused.provenance.views[1].valid_texels, 0);
+
     // Tiny photos (200×150) upsample the texture; a view 4× brighter than the other is
     // corrected beyond the plausible range (the median of two gains is their mean: 1.6
     // and 0.4). Both are reported. The front is the one dimmed to a quarter, so that

@@ -526,38 +526,36 @@ impl<'a> Fusion<'a> {
         outline: f32,
         parts: f32,
     ) {
-        let grid = Grid {
-            width: depth.w as usize,
-            height: depth.h as usize,
-            wrap_x: false,
-        };
-        // The distances to the edge pixels within `margin` (None without a margin): the
+        let (w, h) = (depth.w as usize, depth.h as usize);
+        // The pixels within `margin` of an edge pixel (None without a margin): the
         // outline's edge pixels show nothing, the parts' show a triangle that is not
         // skin. The two are independent, so they are taken side by side.
-        let near = |margin: f32, background: bool| -> Option<Vec<f32>> {
+        let near = |margin: f32, background: bool| -> Option<Vec<u64>> {
             if margin <= 0.0 {
                 return None;
             }
-            let edge = |t: u32| match t {
+            let edge = |i: usize| match depth.triangle[i] {
                 Raster::EMPTY => background,
                 t => !background && self.textured.get(t as usize) != Some(&true),
             };
-            let mut distance: Vec<f32> = depth
-                .triangle
-                .iter()
-                .map(|&t| if edge(t) { 0.0 } else { f32::INFINITY })
-                .collect();
-            let reach = margin.ceil() as usize + 1;
-            grid::chamfer_in_place(grid, &mut distance, reach, &mut Vec::new());
-            Some(distance)
+            Some(grid::near_sources(w, h, edge, margin))
         };
         let (to_outline, to_parts) = rayon::join(|| near(outline, true), || near(parts, false));
-        // The map covers the z-buffer's rectangle, pixel for pixel.
-        for (distance, margin) in [(to_outline, outline), (to_parts, parts)] {
-            if let Some(distance) = distance {
-                for (limit, d) in visibility.limit.iter_mut().zip(&distance) {
-                    if *d < margin {
-                        *limit = 0.0;
+        // The map covers the z-buffer's rectangle, pixel for pixel; the masks' rows are
+        // whole words.
+        let words = w.div_ceil(64);
+        // (With nothing drawn the rectangle is empty.)
+        for near in [to_outline, to_parts]
+            .into_iter()
+            .flatten()
+            .filter(|_| w > 0)
+        {
+            for (row, bits) in visibility.limit.chunks_mut(w).zip(near.chunks(words)) {
+                for (k, &word) in bits.iter().enumerate() {
+                    let mut word = word;
+                    while word != 0 {
+                        row[64 * k + word.trailing_zeros() as usize] = 0.0;
+                        word &= word - 1;
                     }
                 }
             }

@@ -134,6 +134,129 @@ pub(super) fn chamfer_in_place(grid: Grid, d: &mut [f32], reach: usize, scratch:
     }
 }
 
+/// The pixels of a `width × height` grid (columns clamped, not wrapped) whose chamfer
+/// distance ([`chamfer_distance`]: steps 1 and √2) to the nearest pixel `i` with
+/// `source(i)` is below `margin`, as one bit per pixel: bit `x % 64` of word
+/// `y · ⌈width / 64⌉ + x / 64`.
+///
+/// The chamfer ball of radius `margin` is an octagon: offset `(dx, dy)` lies in it when
+/// `max(|dx|, |dy|) + (√2 − 1) · min(|dx|, |dy|) < margin`, so row offset `dy` reaches
+/// the columns within a half-width `hw(dy)`, largest at `dy = 0`. The grid's rows are
+/// grown along themselves by `hw(dy)` (in place, from the largest `|dy|` in to 0, each
+/// width growing the last one's by shifted ORs, 64 pixels per word) and ORed into the
+/// rows `dy` above and below: `O(margin · pixels / 64)` word operations, against
+/// `O(pixels · log margin)` for the distance transform it replaces, which is far more
+/// for the margins of a head in a photo (tens of pixels). It is that transform's
+/// threshold `d < margin` exactly, up to rounding of distances within an `f32` rounding
+/// of the margin.
+pub(super) fn near_sources(
+    width: usize,
+    height: usize,
+    source: impl Fn(usize) -> bool + Sync,
+    margin: f32,
+) -> Vec<u64> {
+    let words = width.div_ceil(64);
+    let mut near = vec![0u64; words * height];
+    let margin = f64::from(margin);
+    if words == 0 || margin.is_nan() || margin <= 0.0 {
+        return near;
+    }
+    // The half-width of row offset `dy`, if the ball reaches that row (past the row's
+    // length it makes no difference).
+    let half_width = |dy: usize| -> Option<usize> {
+        let chamfer = |dx: usize| {
+            let (lo, hi) = (dx.min(dy) as f64, dx.max(dy) as f64);
+            (hi - lo) + lo * std::f64::consts::SQRT_2
+        };
+        (chamfer(0) < margin).then(|| {
+            let mut dx = 0;
+            while dx < width && chamfer(dx + 1) < margin {
+                dx += 1;
+            }
+            dx
+        })
+    };
+    let reach = (0..height)
+        .take_while(|&dy| half_width(dy).is_some())
+        .count();
+    // The grown rows carry `pad` zero words on either side, at least the widest
+    // half-width: a run grown past the grid's edge must stay whole for the next, wider
+    // growth to be a run again.
+    let pad = half_width(0).unwrap_or(0).div_ceil(64);
+    let stride = words + 2 * pad;
+    let mut grown = vec![0u64; stride * height];
+    grown
+        .par_chunks_mut(stride)
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (k, word) in row[pad..pad + words].iter_mut().enumerate() {
+                let x0 = 64 * k;
+                *word = (x0..(x0 + 64).min(width))
+                    .fold(0, |m, x| m | (u64::from(source(y * width + x)) << (x - x0)));
+            }
+        });
+    let mut width_now = 0;
+    for dy in (0..reach).rev() {
+        let target = half_width(dy).expect("within the reach");
+        // Grow every row's runs from `[−a, a]` to `[−b, b]` about each source: one shift
+        // each way by `m = b − a` joins up while `m ≤ 2a + 1`.
+        while width_now < target {
+            let m = (target - width_now).min(2 * width_now + 1);
+            grown
+                .par_chunks_mut(stride)
+                .for_each_init(Vec::new, |copy, row| {
+                    copy.clear();
+                    copy.extend_from_slice(row);
+                    for (i, word) in row.iter_mut().enumerate() {
+                        *word |= shifted(copy, i, m as isize) | shifted(copy, i, -(m as isize));
+                    }
+                });
+            width_now += m;
+        }
+        let grown = &grown;
+        near.par_chunks_mut(words).enumerate().for_each(|(y, out)| {
+            for y_src in [y.checked_sub(dy), Some(y + dy).filter(|&v| v < height)]
+                .into_iter()
+                .flatten()
+            {
+                let row = &grown[y_src * stride + pad..][..words];
+                for (o, g) in out.iter_mut().zip(row) {
+                    *o |= g;
+                }
+            }
+        });
+    }
+    // The columns past the grid's last one may have been reached too.
+    if !width.is_multiple_of(64) {
+        let last = (1u64 << (width % 64)) - 1;
+        for row in near.chunks_mut(words) {
+            row[words - 1] &= last;
+        }
+    }
+    near
+}
+
+/// Word `i` of the bit row `row` shifted by `s` columns (positive: towards larger
+/// columns), with zeros shifted in.
+fn shifted(row: &[u64], i: usize, s: isize) -> u64 {
+    let word = |j: isize| -> u64 {
+        usize::try_from(j)
+            .ok()
+            .and_then(|j| row.get(j))
+            .copied()
+            .unwrap_or(0)
+    };
+    let (q, r) = (s.div_euclid(64), s.rem_euclid(64) as u32);
+    let i = i as isize;
+    // Column c of the result is column c − s of the row.
+    let (hi, lo) = (word(i - q), word(i - q - 1));
+    if r == 0 {
+        hi
+    } else {
+        (hi << r) | (lo >> (64 - r))
+    }
+}
+
 /// `row[x] = min(row[x], row[x ∓ s] + s)` from a copy of the row (minus: `from_left`),
 /// wrapping around or clamped away at the ends.
 fn shift_min(row: &mut [f32], scratch: &mut Vec<f32>, s: usize, wrap: bool, from_left: bool) {
@@ -744,5 +867,56 @@ mod tests {
         dilate(G, &mut colour, &inside, 2);
         assert_eq!(colour[2 * 16 + 10], [0.3, 0.2, 0.1]);
         assert_eq!(colour[16 + 8], [0.0; 3]);
+    }
+
+    /// A grid's cells from a seed: each a source (or inside) with probability about
+    /// `1 / density`.
+    fn cells(len: usize, seed: u64, density: u64) -> Vec<bool> {
+        let mut state = seed | 1;
+        (0..len)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                state.is_multiple_of(density)
+            })
+            .collect()
+    }
+
+    proptest::proptest! {
+        /// The pixels `near_sources` marks are those the distance transform puts below
+        /// the margin, across word boundaries and at the grid's edges (margins within
+        /// 10⁻³ of a distance are left out: there the two may round differently).
+        #[test]
+        fn near_sources_is_the_distance_threshold(
+            width in 1usize..150,
+            height in 1usize..40,
+            seed in proptest::num::u64::ANY,
+            density in 1u64..400,
+            margin in -1.0f32..30.0,
+        ) {
+            let grid = Grid { width, height, wrap_x: false };
+            let source = cells(grid.len(), seed, density);
+            let distance = chamfer_distance(grid, &source);
+            proptest::prop_assume!(distance.iter().all(|d| (d - margin).abs() > 1e-3));
+            let near = near_sources(width, height, |i| source[i], margin);
+            let words = width.div_ceil(64);
+            proptest::prop_assert_eq!(near.len(), words * height);
+            for y in 0..height {
+                for k in 0..words {
+                    let word = near[y * words + k];
+                    for b in 0..64 {
+                        let x = 64 * k + b;
+                        let set = (word >> b) & 1 == 1;
+                        if x >= width {
+                            proptest::prop_assert!(!set, "bit past the row at ({}, {})", x, y);
+                        } else {
+                            let expected = distance[y * width + x] < margin;
+                            proptest::prop_assert_eq!(set, expected, "({}, {})", x, y);
+                        }
+                    }
+                }
+            }
+        }
     }
 }
