@@ -700,42 +700,66 @@ pub(super) fn expand_rows<const C: usize, T: Send>(
     );
 }
 
+/// The texels of `inside` with a texel outside it among their 8 neighbours (a
+/// neighbour past a clamped edge does not count), in index order: where [`dilate`]
+/// starts.
+fn frontier(grid: Grid, inside: &[bool]) -> Vec<u32> {
+    let (w, h) = (grid.width, grid.height);
+    // Per row, whether each texel and its two neighbours along the row are all inside
+    // (a missing neighbour past a clamped edge counts as inside): the frontier texels
+    // are those inside whose 3×3 block is not, the rows above and below taken from the
+    // same test. On bytes, so the loops vectorise.
+    let run_inside = |y: usize, out: &mut Vec<u8>| {
+        let row = &inside[y * w..(y + 1) * w];
+        out.clear();
+        out.extend(row.iter().map(|&v| u8::from(v)));
+        if w > 1 {
+            let (first, last) = (u8::from(row[0]), u8::from(row[w - 1]));
+            let (left, right) = if grid.wrap_x { (last, first) } else { (1, 1) };
+            for x in 1..w {
+                out[x] &= u8::from(row[x - 1]);
+            }
+            out[0] &= left;
+            for x in 0..w - 1 {
+                out[x] &= u8::from(row[x + 1]);
+            }
+            out[w - 1] &= right;
+        }
+    };
+    let rows: Vec<Vec<u32>> = (0..h)
+        .into_par_iter()
+        .map_init(
+            || (Vec::new(), Vec::new()),
+            |(block, run), y| {
+                run_inside(y, block);
+                for r in [y.checked_sub(1), Some(y + 1).filter(|&r| r < h)]
+                    .into_iter()
+                    .flatten()
+                {
+                    run_inside(r, run);
+                    for (b, &v) in block.iter_mut().zip(run.iter()) {
+                        *b &= v;
+                    }
+                }
+                let own = &inside[y * w..(y + 1) * w];
+                (0..w)
+                    .filter(|&x| own[x] && block[x] == 0)
+                    .map(|x| (y * w + x) as u32) // a texture has at most 4096² texels
+                    .collect()
+            },
+        )
+        .collect();
+    // In index order (rayon's collect keeps it).
+    rows.into_iter().flatten().collect()
+}
+
 /// Grows the texels outside `inside` by up to `rings` rings (8-neighbourhood), each new
 /// texel copying the colour of the texel it grew from (the first one, in a fixed order),
 /// so the gutter around a UV island repeats the island's edge texels.
 pub(super) fn dilate(grid: Grid, colour: &mut [[f32; 3]], inside: &[bool], rings: u32) {
     let mut done = inside.to_vec();
     let w = grid.width;
-    // In index order (rayon's collect keeps it).
-    let h = grid.height;
-    let rows: Vec<Vec<u32>> = (0..h)
-        .into_par_iter()
-        .map(|y| {
-            let row = |r: usize| &inside[r * w..(r + 1) * w];
-            let (up, own, down) = (
-                (y > 0).then(|| row(y - 1)),
-                row(y),
-                (y + 1 < h).then(|| row(y + 1)),
-            );
-            let mut out = Vec::new();
-            for x in 0..w {
-                if !own[x] {
-                    continue;
-                }
-                let cols = [grid.left(x), Some(x), grid.right(x)];
-                let outside = [up, Some(own), down]
-                    .into_iter()
-                    .flatten()
-                    .any(|r| cols.iter().flatten().any(|&c| !r[c]));
-                if outside {
-                    out.push((y * w + x) as u32); // a texture has at most 4096² texels
-                }
-            }
-            out
-        })
-        .collect();
-    // In index order.
-    let mut frontier: Vec<u32> = rows.into_iter().flatten().collect();
+    let mut frontier = frontier(grid, inside);
     let mut next = Vec::new();
     for _ in 0..rings {
         if frontier.is_empty() {
@@ -917,6 +941,35 @@ mod tests {
                     }
                 }
             }
+        }
+
+        /// The frontier is every inside texel with an outside one among its 8
+        /// neighbours (a neighbour past a clamped edge not counting, one across the
+        /// wrap counting), in index order.
+        #[test]
+        fn frontier_is_the_inside_texels_next_to_outside_ones(
+            width in 1usize..80,
+            height in 1usize..12,
+            wrap_x in proptest::bool::ANY,
+            seed in proptest::num::u64::ANY,
+            density in 1u64..6,
+        ) {
+            let grid = Grid { width, height, wrap_x };
+            // Mostly inside, so that frontiers are sparse.
+            let inside: Vec<bool> = cells(grid.len(), seed, density).iter().map(|&c| !c).collect();
+            let expected: Vec<u32> = (0..grid.len())
+                .filter(|&i| {
+                    let (x, y) = (i % width, i / width);
+                    let rows = [y.checked_sub(1), Some(y), Some(y + 1).filter(|&r| r < height)];
+                    let cols = [grid.left(x), Some(x), grid.right(x)];
+                    inside[i]
+                        && rows.iter().flatten().any(|&r| {
+                            cols.iter().flatten().any(|&c| !inside[r * width + c])
+                        })
+                })
+                .map(|i| i as u32)
+                .collect();
+            proptest::prop_assert_eq!(frontier(grid, &inside), expected);
         }
     }
 }
