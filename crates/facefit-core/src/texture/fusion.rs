@@ -600,8 +600,8 @@ impl<'a> Fusion<'a> {
     fn back_faces(&self) -> Vec<bool> {
         self.map
             .raster
-            .iter()
-            .flat_map(|&(t, _)| {
+            .par_iter()
+            .flat_map_iter(|&(t, _)| {
                 let corners = self.surface.corners[t as usize].map(|p| p as usize);
                 self.views.iter().map(move |geo| {
                     let centre = geo.camera.centre();
