@@ -265,7 +265,12 @@ struct ViewStats {
 
 /// One chunk of rows of the pass that finds the shares: its first row, its seen flags
 /// and each view's feather codes (share codes once done).
-type SharesJob<'s> = (usize, &'s mut [bool], Vec<&'s mut [u16]>);
+type SharesJob<'s> = (
+    usize,
+    &'s mut [bool],
+    Vec<&'s mut [u16]>,
+    Vec<&'s mut [[f32; 3]]>,
+);
 
 /// Splits `data` (`per` entries per island texel) into consecutive pieces of `rows`
 /// texture rows each: `(first row, piece)`.
@@ -821,16 +826,22 @@ impl<'a> Fusion<'a> {
         // Per texel, all views at once: whether it is seen, each view's share of its
         // summed weight (the blend needs only that: the share replaces the feather in
         // each view's buffer, still 0 exactly where the view is not valid, so the
-        // certainties can go before the blend's buffers come) and the overlaps for the
-        // gains. Chunks of rows in parallel, their sums reduced in row order.
+        // certainties can go before the blend's buffers come), each valid view's colour
+        // (sampled once, for the gains and the blend) and the overlaps for the gains.
+        // Chunks of rows in parallel, their sums reduced in row order.
         let mut shares = feathers;
         let mut seen = vec![false; self.map.len()];
+        let mut colours = vec![vec![[0.0f32; 3]; self.map.len()]; k_views];
         let gain_compensation = self.config.gain_compensation;
         // The overlaps for the gains are taken on a lattice of at most 512² texels.
         let lattice = (n / GAIN_LATTICE).max(1);
         let mut view_pieces: Vec<_> = shares
             .iter_mut()
             .map(|s| split_rows(self.map, s, CHUNK_ROWS, 1).into_iter())
+            .collect();
+        let mut colour_pieces: Vec<_> = colours
+            .iter_mut()
+            .map(|c| split_rows(self.map, c, CHUNK_ROWS, 1).into_iter())
             .collect();
         let jobs: Vec<SharesJob<'_>> = split_rows(self.map, &mut seen, CHUNK_ROWS, 1)
             .into_iter()
@@ -839,12 +850,16 @@ impl<'a> Fusion<'a> {
                     .iter_mut()
                     .filter_map(|pieces| pieces.next().map(|(_, piece)| piece))
                     .collect();
-                (y0, seen, views)
+                let colours = colour_pieces
+                    .iter_mut()
+                    .filter_map(|pieces| pieces.next().map(|(_, piece)| piece))
+                    .collect();
+                (y0, seen, views, colours)
             })
             .collect();
         let partial: Vec<(usize, Option<gain::Overlaps>)> = jobs
             .into_par_iter()
-            .map(|(y0, seen, mut codes)| {
+            .map(|(y0, seen, mut codes, mut colours)| {
                 let base = self.map.row_start[y0] as usize;
                 let mut seen_texels = 0;
                 let mut overlaps = gain_compensation.then(|| gain::Overlaps::new(k_views));
@@ -862,17 +877,14 @@ impl<'a> Fusion<'a> {
                             if f == 0 {
                                 continue;
                             }
-                            let colour = if on_lattice {
-                                let (p, nrm) = *texel.get_or_insert_with(|| self.texel(y, j));
-                                // Unreachable: the same test passed in the visibility pass.
-                                let Some(look) = geo.look(p, nrm) else {
-                                    codes[k][local] = quantise_share(0.0);
-                                    continue;
-                                };
-                                geo.sample(look.pixel)
-                            } else {
-                                [0.0; 3]
+                            let (p, nrm) = *texel.get_or_insert_with(|| self.texel(y, j));
+                            // Unreachable: the same test passed in the visibility pass.
+                            let Some(look) = geo.look(p, nrm) else {
+                                codes[k][local] = quantise_share(0.0);
+                                continue;
                             };
+                            let colour = geo.sample(look.pixel);
+                            colours[k][local] = colour;
                             samples.push((k, weight(certainty[j * k_views + k], f), colour));
                         }
                         let total: f32 = samples.iter().map(|s| s.1).sum();
@@ -920,44 +932,32 @@ impl<'a> Fusion<'a> {
         // plain weighted blend beside it.
         let mut blend = Blend::new(self.grid, self.map.len(), self.config.bands());
         let mut plain = vec![[0.0f32; 3]; self.map.len()];
-        for (k, geo) in self.views.iter().enumerate() {
+        for k in 0..k_views {
             if valid_texels[k] == 0 {
                 continue;
             }
-            let gain = gains[k];
-            let share = &shares[k];
-            split_rows(self.map, &mut blend.view, CHUNK_ROWS, 1)
-                .into_par_iter()
-                .zip(split_rows(self.map, &mut plain, CHUNK_ROWS, 1))
-                .for_each(|((y0, cur), (_, plain))| {
-                    let base = self.map.row_start[y0] as usize;
-                    for y in y0..(y0 + CHUNK_ROWS).min(n) {
-                        for j in self.map.row(y) {
-                            let q = share[j];
-                            if q == 0 {
-                                continue;
-                            }
-                            let (p, nrm) = self.texel(y, j);
-                            // A valid texel always looks into the photo: the same test
-                            // passed in the visibility pass.
-                            let (colour, weight) = match geo.look(p, nrm) {
-                                Some(look) => {
-                                    let s = geo.sample(look.pixel);
-                                    (std::array::from_fn(|c| s[c] * gain[c]), share_of(q))
-                                }
-                                None => ([0.0; 3], 0.0),
-                            };
-                            cur[j - base] = [colour[0], colour[1], colour[2], weight];
-                            let o = &mut plain[j - base];
-                            for c in 0..3 {
-                                o[c] += weight * colour[c];
-                            }
-                        }
+            let (gain, share, colours) = (gains[k], &shares[k], &colours[k]);
+            blend
+                .view
+                .par_iter_mut()
+                .zip(plain.par_iter_mut())
+                .zip(share.par_iter().zip(colours.par_iter()))
+                .for_each(|((cur, plain), (&q, s))| {
+                    if q == 0 {
+                        return;
+                    }
+                    // The colour sampled for the shares (0 with a share of 0 where the
+                    // look failed there, which the visibility pass rules out).
+                    let colour: [f32; 3] = std::array::from_fn(|c| s[c] * gain[c]);
+                    let weight = share_of(q);
+                    *cur = [colour[0], colour[1], colour[2], weight];
+                    for c in 0..3 {
+                        plain[c] += weight * colour[c];
                     }
                 });
             blend.add(self.map, share);
         }
-        drop(shares);
+        drop((shares, colours));
         let mut texture = blend.collapse(self.map, &seen);
 
         // The correction, multiband minus plain, and both filled by push-pull.
