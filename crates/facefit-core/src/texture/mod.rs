@@ -77,12 +77,13 @@
 //!
 //! Memory (N² texels, a share s of them in the islands, K views). First the views'
 //! z-buffers and visibility limits (per pixel of the head's extent in the photo: 8 B,
-//! and while the margins are found 10 B more for the front triangle, what it shows and
-//! a distance), all views at once; the limits (4 B per pixel) are kept to the end.
+//! and while the margins are found 4 B more for the front triangle and a few bits for
+//! the pixels near an edge), all views at once; the limits (4 B per pixel) are kept to
+//! the end.
 //! Then the coarse fusion (N²/4 texels, N²/16 from 2048² on): at its peak, adding a
 //! view to the blend, per island texel the texel map 6 B, the shares 2K B, the seen
-//! flag 1 B, the finest level's running sums 16 B, the view's colour and weight 16 B and the plain blend
-//! 12 B, per texel the interleaved feathers 16·⌈K/8⌉ B, and the coarser levels (about
+//! flag 1 B, every valid view's sampled colour 12K B, the finest level's running sums
+//! 16 B, the view's colour and weight 16 B and the plain blend 12 B, per texel the interleaved feathers 16·⌈K/8⌉ B, and the coarser levels (about
 //! 18 B per texel of the coarse grid in all); before that, the certainties and
 //! feathers, 4K B per island texel. It hands on, per coarse texel, the feathers, `C`
 //! and the filled blend (16·⌈K/8⌉ + 24 B). The full-size pass holds the texel map
