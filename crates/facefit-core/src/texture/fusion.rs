@@ -265,12 +265,7 @@ struct ViewStats {
 
 /// One chunk of rows of the pass that finds the shares: its first row, its seen flags
 /// and each view's feather codes (share codes once done).
-type SharesJob<'s> = (
-    usize,
-    &'s mut [bool],
-    Vec<&'s mut [u16]>,
-    Vec<&'s mut [[f32; 3]]>,
-);
+type SharesJob<'s> = (usize, &'s mut [bool], Vec<&'s mut [u16]>);
 
 /// Splits `data` (`per` entries per island texel) into consecutive pieces of `rows`
 /// texture rows each: `(first row, piece)`.
@@ -623,6 +618,9 @@ impl<'a> Fusion<'a> {
     /// Where island texel `j` of row `y` (point `p`, normal `n`) is valid in view `k`:
     /// its look, if it faces the camera closely enough, projects inside the photo and
     /// passes the z-buffer test of `map`.
+    // Inlined into both of its loops: left to itself the compiler calls it out of line
+    // from one of them (about 10% more instructions per fusion, counted).
+    #[inline(always)]
     fn valid_look(&self, k: usize, p: [f32; 3], n: [f32; 3], map: &VisibilityMap) -> Option<Look> {
         let geo = &self.views[k];
         let look = geo.look(p, n)?;
@@ -632,14 +630,17 @@ impl<'a> Fusion<'a> {
 
     /// Per island texel and view (`K` entries per texel), the quantised `c^β` of the
     /// positional certainty (`c^β · 65535`, at least 1 where the view is valid; 0: not
-    /// valid), and each view's valid count.
-    fn visibility(&self, maps: &[VisibilityMap]) -> (Vec<u16>, Vec<usize>) {
+    /// valid) and the view's colour there (0 where not valid), and each view's valid
+    /// count.
+    fn visibility(&self, maps: &[VisibilityMap]) -> Visibility {
         let k_views = self.views.len();
         let back = self.back_faces();
         let mut valid = vec![0u16; self.map.len() * k_views];
+        let mut colours = vec![[0.0f32; 3]; self.map.len() * k_views];
         let partial: Vec<Vec<usize>> = split_rows(self.map, &mut valid, CHUNK_ROWS, k_views)
             .into_par_iter()
-            .map(|(y0, valid)| {
+            .zip(split_rows(self.map, &mut colours, CHUNK_ROWS, k_views))
+            .map(|((y0, valid), (_, colours))| {
                 let mut counts = vec![0usize; k_views];
                 let base = self.map.row_start[y0] as usize;
                 let y1 = (y0 + CHUNK_ROWS).min(self.map.size);
@@ -647,6 +648,7 @@ impl<'a> Fusion<'a> {
                     for j in self.map.row(y) {
                         let (p, n) = self.texel(y, j);
                         let flags = &mut valid[(j - base) * k_views..][..k_views];
+                        let colours = &mut colours[(j - base) * k_views..][..k_views];
                         let back = &back[self.map.triangle[j] as usize * k_views..][..k_views];
                         for k in 0..k_views {
                             if back[k] {
@@ -655,6 +657,7 @@ impl<'a> Fusion<'a> {
                             if let Some(look) = self.valid_look(k, p, n, &maps[k]) {
                                 let geo = &self.views[k];
                                 flags[k] = quantise(pow_beta(look.certainty.min(1.0), geo.beta));
+                                colours[k] = geo.sample(look.pixel);
                                 counts[k] += 1;
                             }
                         }
@@ -669,7 +672,11 @@ impl<'a> Fusion<'a> {
                 *c += q;
             }
         }
-        (valid, counts)
+        Visibility {
+            certainty: valid,
+            colours,
+            valid_texels: counts,
+        }
     }
 
     /// The quantised feather of every view (`F · 65535`, at least 1 where valid; 0: not
@@ -806,7 +813,11 @@ impl<'a> Fusion<'a> {
         let len = self.grid.len();
         let n = self.map.size;
 
-        let (certainty, valid_texels) = self.visibility(maps);
+        let Visibility {
+            certainty,
+            colours,
+            valid_texels,
+        } = self.visibility(maps);
         let feathers = self.feathers(&certainty);
         // The feathers, dense and interleaved, for the full-size pass to interpolate.
         let groups = k_views.div_ceil(FEATHER_LANES);
@@ -831,17 +842,12 @@ impl<'a> Fusion<'a> {
         // Chunks of rows in parallel, their sums reduced in row order.
         let mut shares = feathers;
         let mut seen = vec![false; self.map.len()];
-        let mut colours = vec![vec![[0.0f32; 3]; self.map.len()]; k_views];
         let gain_compensation = self.config.gain_compensation;
         // The overlaps for the gains are taken on a lattice of at most 512² texels.
         let lattice = (n / GAIN_LATTICE).max(1);
         let mut view_pieces: Vec<_> = shares
             .iter_mut()
             .map(|s| split_rows(self.map, s, CHUNK_ROWS, 1).into_iter())
-            .collect();
-        let mut colour_pieces: Vec<_> = colours
-            .iter_mut()
-            .map(|c| split_rows(self.map, c, CHUNK_ROWS, 1).into_iter())
             .collect();
         let jobs: Vec<SharesJob<'_>> = split_rows(self.map, &mut seen, CHUNK_ROWS, 1)
             .into_iter()
@@ -850,16 +856,12 @@ impl<'a> Fusion<'a> {
                     .iter_mut()
                     .filter_map(|pieces| pieces.next().map(|(_, piece)| piece))
                     .collect();
-                let colours = colour_pieces
-                    .iter_mut()
-                    .filter_map(|pieces| pieces.next().map(|(_, piece)| piece))
-                    .collect();
-                (y0, seen, views, colours)
+                (y0, seen, views)
             })
             .collect();
         let partial: Vec<(usize, Option<gain::Overlaps>)> = jobs
             .into_par_iter()
-            .map(|(y0, seen, mut codes, mut colours)| {
+            .map(|(y0, seen, mut codes)| {
                 let base = self.map.row_start[y0] as usize;
                 let mut seen_texels = 0;
                 let mut overlaps = gain_compensation.then(|| gain::Overlaps::new(k_views));
@@ -871,20 +873,12 @@ impl<'a> Fusion<'a> {
                         let local = j - base;
                         let x = usize::from(self.map.col[j]);
                         let on_lattice = lattice_row && x % lattice == 0;
-                        let mut texel = None;
-                        for (k, geo) in self.views.iter().enumerate() {
+                        for k in 0..k_views {
                             let f = codes[k][local];
                             if f == 0 {
                                 continue;
                             }
-                            let (p, nrm) = *texel.get_or_insert_with(|| self.texel(y, j));
-                            // Unreachable: the same test passed in the visibility pass.
-                            let Some(look) = geo.look(p, nrm) else {
-                                codes[k][local] = quantise_share(0.0);
-                                continue;
-                            };
-                            let colour = geo.sample(look.pixel);
-                            colours[k][local] = colour;
+                            let colour = colours[j * k_views + k];
                             samples.push((k, weight(certainty[j * k_views + k], f), colour));
                         }
                         let total: f32 = samples.iter().map(|s| s.1).sum();
@@ -936,19 +930,17 @@ impl<'a> Fusion<'a> {
             if valid_texels[k] == 0 {
                 continue;
             }
-            let (gain, share, colours) = (gains[k], &shares[k], &colours[k]);
+            let (gain, share) = (gains[k], &shares[k]);
             blend
                 .view
                 .par_iter_mut()
                 .zip(plain.par_iter_mut())
-                .zip(share.par_iter().zip(colours.par_iter()))
+                .zip(share.par_iter().zip(colours.par_chunks(k_views)))
                 .for_each(|((cur, plain), (&q, s))| {
                     if q == 0 {
                         return;
                     }
-                    // The colour sampled for the shares (0 with a share of 0 where the
-                    // look failed there, which the visibility pass rules out).
-                    let colour: [f32; 3] = std::array::from_fn(|c| s[c] * gain[c]);
+                    let colour: [f32; 3] = std::array::from_fn(|c| s[k][c] * gain[c]);
                     let weight = share_of(q);
                     *cur = [colour[0], colour[1], colour[2], weight];
                     for c in 0..3 {
@@ -1216,6 +1208,16 @@ impl<'a> Fusion<'a> {
             warnings,
         })
     }
+}
+
+/// What the coarse fusion's visibility pass finds ([`Fusion::visibility`]).
+struct Visibility {
+    /// Per island texel and view, the quantised `c^β` (0: not valid).
+    certainty: Vec<u16>,
+    /// Per island texel and view, the photo's colour (0 where not valid).
+    colours: Vec<[f32; 3]>,
+    /// Per view, its valid texels.
+    valid_texels: Vec<usize>,
 }
 
 /// What the coarse fusion hands to the full-size pass, on dense grids of the coarse
