@@ -806,20 +806,25 @@ fn bad_input_is_an_error_and_a_useless_view_a_warning() {
         TextureError::NoUvs
     );
 
-    // A camera looking away from the head: nothing seen on its own, a warning beside a
-    // good view.
-    let away = Camera::look_at(
-        Point3::new(0.0, 0.0, DISTANCE),
-        Point3::new(0.0, 0.0, 2.0 * DISTANCE),
-        Vector3::y(),
-        FOCAL,
-        [f64::from(WIDTH) / 2.0, f64::from(HEIGHT) / 2.0],
-    );
-    let away_view = ViewImage {
-        name: "away",
-        camera: away,
+    // A view of the first photo through a camera at `eye` looking at `target`.
+    let looking = |name: &'static str, eye: Point3<f64>, target: Point3<f64>| ViewImage {
+        name,
+        camera: Camera::look_at(
+            eye,
+            target,
+            Vector3::y(),
+            FOCAL,
+            [f64::from(WIDTH) / 2.0, f64::from(HEIGHT) / 2.0],
+        ),
         image: &photos[0].image,
     };
+    // A camera looking away from the head: nothing seen on its own, a warning beside a
+    // good view.
+    let away_view = looking(
+        "away",
+        Point3::new(0.0, 0.0, DISTANCE),
+        Point3::new(0.0, 0.0, 2.0 * DISTANCE),
+    );
     assert_eq!(
         run(&m.positions, &[away_view], &config).unwrap_err(),
         TextureError::NothingSeen
@@ -839,18 +844,11 @@ fn bad_input_is_an_error_and_a_useless_view_a_warning() {
     // A camera with the head in front of it but outside its photo (45° off its axis,
     // from ten times as far): its z-buffer draws nothing, and the margins have nothing
     // to cover.
-    let aside = Camera::look_at(
+    let aside_view = looking(
+        "aside",
         Point3::new(0.0, 0.0, 10.0 * DISTANCE),
         Point3::new(10.0 * DISTANCE, 0.0, 0.0),
-        Vector3::y(),
-        FOCAL,
-        [f64::from(WIDTH) / 2.0, f64::from(HEIGHT) / 2.0],
     );
-    let aside_view = ViewImage {
-        name: "aside",
-        camera: aside,
-        image: &photos[0].image,
-    };
     let fused = run(&m.positions, &[views[0], aside_view], &config).unwrap();
     assert_eq!(fused.provenance.views[1].valid_texels, 0);
 
