@@ -82,10 +82,12 @@
 //! the end.
 //! Then the coarse fusion (N²/4 texels, N²/16 from 2048² on): at its peak, adding a
 //! view to the blend, per island texel the texel map 6 B, the shares 2K B, the seen
-//! flag 1 B, every valid view's sampled colour 12K B, the finest level's running sums
-//! 16 B, the view's colour and weight 16 B and the plain blend 12 B, per texel the interleaved feathers 16·⌈K/8⌉ B, and the coarser levels (about
-//! 18 B per texel of the coarse grid in all); before that, the certainties and
-//! feathers, 4K B per island texel. It hands on, per coarse texel, the feathers, `C`
+//! flag 1 B, every valid view's colour 12K B (sampled by the visibility pass, kept to
+//! the end of the blend), the finest level's running sums 16 B, the view's colour and
+//! weight 16 B and the plain blend 12 B, per texel the interleaved feathers
+//! 16·⌈K/8⌉ B, and the coarser levels (about 18 B per texel of the coarse grid in
+//! all); before that, the certainties and feathers, 4K B per island texel, beside the
+//! colours. It hands on, per coarse texel, the feathers, `C`
 //! and the filled blend (16·⌈K/8⌉ + 24 B). The full-size pass holds the texel map
 //! (6 B per island texel), the texture (12 B per texel) and the provenance (2 B per
 //! texel); the dilation adds 2 B per texel. At 2048² with 5 views and s ≈ 0.8 (the
