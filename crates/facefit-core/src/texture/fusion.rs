@@ -837,9 +837,9 @@ impl<'a> Fusion<'a> {
         // Per texel, all views at once: whether it is seen, each view's share of its
         // summed weight (the blend needs only that: the share replaces the feather in
         // each view's buffer, still 0 exactly where the view is not valid, so the
-        // certainties can go before the blend's buffers come), each valid view's colour
-        // (sampled once, for the gains and the blend) and the overlaps for the gains.
-        // Chunks of rows in parallel, their sums reduced in row order.
+        // certainties can go before the blend's buffers come) and, from the colours the
+        // visibility pass sampled, the overlaps for the gains. Chunks of rows in
+        // parallel, their sums reduced in row order.
         let mut shares = feathers;
         let mut seen = vec![false; self.map.len()];
         let gain_compensation = self.config.gain_compensation;

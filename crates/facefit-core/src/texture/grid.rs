@@ -145,10 +145,14 @@ pub(super) fn chamfer_in_place(grid: Grid, d: &mut [f32], reach: usize, scratch:
 /// grown along themselves by `hw(dy)` (in place, from the largest `|dy|` in to 0, each
 /// width growing the last one's by shifted ORs, 64 pixels per word) and ORed into the
 /// rows `dy` above and below: `O(margin · pixels / 64)` word operations, against
-/// `O(pixels · log margin)` for the distance transform it replaces, which is far more
-/// for the margins of a head in a photo (tens of pixels). It is that transform's
-/// threshold `d < margin` exactly, up to rounding of distances within an `f32` rounding
-/// of the margin.
+/// `O(pixels · log margin)` for the distance transform ([`chamfer_in_place`]) it
+/// replaces, which costs more for the margins of a head in a photo (tens of pixels).
+/// Measured on an elliptical head's background, as each ran in the fusion (the
+/// transform on one thread per margin, these rows on both): 774×1075 pixels at 24 px,
+/// 4.2 ms against 10.2; 2400×3000 at 90 px, 36 against 100 ms; only at the largest
+/// margin the options allow on a head that large (300 px) is it slower, 103 against
+/// 69 ms. It is that transform's threshold `d < margin` exactly, up to rounding of
+/// distances within an `f32` rounding of the margin.
 pub(super) fn near_sources(
     width: usize,
     height: usize,
