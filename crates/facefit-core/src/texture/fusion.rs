@@ -619,7 +619,7 @@ impl<'a> Fusion<'a> {
     /// its look, if it faces the camera closely enough, projects inside the photo and
     /// passes the z-buffer test of `map`.
     // Inlined into both of its loops: left to itself the compiler calls it out of line
-    // from one of them (about 10% more instructions per fusion, counted).
+    // (about 1.5% more instructions per fusion, counted with cachegrind).
     #[inline(always)]
     fn valid_look(&self, k: usize, p: [f32; 3], n: [f32; 3], map: &VisibilityMap) -> Option<Look> {
         let geo = &self.views[k];
