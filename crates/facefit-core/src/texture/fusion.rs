@@ -527,11 +527,12 @@ impl<'a> Fusion<'a> {
         parts: f32,
     ) {
         let (w, h) = (depth.w as usize, depth.h as usize);
-        // The pixels within `margin` of an edge pixel (None without a margin): the
-        // outline's edge pixels show nothing, the parts' show a triangle that is not
-        // skin. The two are independent, so they are taken side by side.
+        // The pixels within `margin` of an edge pixel (None without a margin, or with
+        // nothing drawn, where the rectangle is empty): the outline's edge pixels show
+        // nothing, the parts' show a triangle that is not skin. The two are
+        // independent, so they are taken side by side.
         let near = |margin: f32, background: bool| -> Option<Vec<u64>> {
-            if margin <= 0.0 {
+            if margin <= 0.0 || w == 0 {
                 return None;
             }
             let edge = |i: usize| match depth.triangle[i] {
@@ -544,12 +545,7 @@ impl<'a> Fusion<'a> {
         // The map covers the z-buffer's rectangle, pixel for pixel; the masks' rows are
         // whole words.
         let words = w.div_ceil(64);
-        // (With nothing drawn the rectangle is empty.)
-        for near in [to_outline, to_parts]
-            .into_iter()
-            .flatten()
-            .filter(|_| w > 0)
-        {
+        for near in [to_outline, to_parts].into_iter().flatten() {
             for (row, bits) in visibility.limit.chunks_mut(w).zip(near.chunks(words)) {
                 for (k, &word) in bits.iter().enumerate() {
                     let mut word = word;
