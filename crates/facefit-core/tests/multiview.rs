@@ -13,7 +13,7 @@ use facefit_core::multiview::{
 };
 use facefit_core::raster;
 use facefit_core::template::{self, Template};
-use nalgebra::{Point2, Point3, Vector3};
+use nalgebra::{DMatrix, DVector, Point2, Point3, Rotation3, Vector3};
 
 const WIDTH: u32 = 1600;
 const HEIGHT: u32 = 1200;
@@ -126,40 +126,59 @@ fn observe_with(
     seed: u64,
     focal: Focal,
 ) -> Vec<ViewObservations> {
-    let t = template();
-    let triangles = t.mesh.position_triangles();
-    let names: Vec<String> = t
-        .scheme(scheme)
-        .unwrap()
-        .scheme
-        .landmarks
+    observe_visible(scene, scheme, &visible(scene), sigma, seed, focal)
+}
+
+/// The landmarks (scheme indices) each camera of the scene sees, by z-buffer.
+fn visible(scene: &Scene) -> Vec<Vec<usize>> {
+    let triangles = template().mesh.position_triangles();
+    scene
+        .cameras
         .iter()
-        .map(|l| l.name.clone())
-        .collect();
+        .map(|(_, cam)| {
+            let rv = cam.raster_view(WIDTH, HEIGHT);
+            let image = raster::rasterize(&scene.positions, &triangles, &rv, false).unwrap();
+            (0..scene.landmarks.len())
+                .filter(|&i| image.is_visible(&rv, &scene.landmarks[i], 0.002))
+                .filter(|&i| cam.project(&scene.landmarks[i]).is_some())
+                .collect()
+        })
+        .collect()
+}
+
+/// EXIF focal lengths are rounded: off by up to this fraction, uniformly.
+const EXIF_ROUNDING: f64 = 0.003;
+
+/// Observations of the `visible` landmarks with Gaussian noise σ.
+fn observe_visible(
+    scene: &Scene,
+    scheme: &str,
+    visible: &[Vec<usize>],
+    sigma: f64,
+    seed: u64,
+    focal: Focal,
+) -> Vec<ViewObservations> {
+    let landmarks = &template().scheme(scheme).unwrap().scheme.landmarks;
     let mut rng = Rng(seed | 1);
     scene
         .cameras
         .iter()
-        .map(|(view, cam)| {
-            let rv = cam.raster_view(WIDTH, HEIGHT);
-            let image = raster::rasterize(&scene.positions, &triangles, &rv, false).unwrap();
-            let landmarks = scene
-                .landmarks
+        .zip(visible)
+        .map(|((view, cam), seen)| {
+            let landmarks = seen
                 .iter()
-                .zip(&names)
-                .filter(|(x, _)| image.is_visible(&rv, x, 0.002))
-                .filter_map(|(x, name)| {
-                    let p = cam.project(x)?;
+                .map(|&i| {
+                    let p = cam.project(&scene.landmarks[i]).unwrap();
                     let noisy = Point2::new(p.x + sigma * rng.gauss(), p.y + sigma * rng.gauss());
-                    Some((name.clone(), noisy))
+                    (landmarks[i].name.clone(), noisy)
                 })
                 .collect();
             ViewObservations {
                 view: *view,
                 width: WIDTH,
                 height: HEIGHT,
-                // EXIF focal lengths are rounded: off by up to 0.3%.
-                focal_px: (focal == Focal::Exif).then(|| cam.focal_px * rng.range(0.997, 1.003)),
+                focal_px: (focal == Focal::Exif)
+                    .then(|| cam.focal_px * rng.range(1.0 - EXIF_ROUNDING, 1.0 + EXIF_ROUNDING)),
                 yaw_hint_deg: None,
                 landmarks,
             }
@@ -263,12 +282,11 @@ fn one_pixel_noise_recovers_cameras_and_landmarks() {
             assert_eq!(rec.views.len(), 5);
             assert!(e.rotation_deg < 1.0, "{}", e.rotation_deg);
             // The issue's target is 1% of the distance; 5 of these 6 cases meet it, the
-            // worst (ibug68, identity 5) is at 1.20% (1.46% before the jaw contour
-            // constrained the non-frontal views). The error is the orbit of the left
-            // profile about the head (lateral, not along the ray; neither the focal
-            // prior nor the shape prior moves it): face landmarks have little depth in
-            // a profile, and ibug68 has no ear landmark to lever the orbit, so the jaw
-            // line is its widest lever and slides along itself outside the front view.
+            // worst (ibug68, identity 5) is at 1.20%. No estimator can meet it on every
+            // draw: with the information these photos hold, the Cramér–Rao bound puts the
+            // worst view beyond 1% in about 6% of draws, and the solve is at the bound
+            // (`the_solve_attains_the_cramer_rao_bound`). The error is mostly lateral, the
+            // orbit of a view about the head that a face's shallow depth pins poorly.
             assert!(e.centre_rel < 0.015, "{}", e.centre_rel);
             assert!(e.landmarks_mm < 1.5, "{}", e.landmarks_mm);
             // The 2D residual of σ = 1 px per axis has RMS √2 px less the fitted degrees
@@ -307,6 +325,205 @@ fn accuracy_against_noise_level() {
             e.reprojection_px
         );
         assert!(e.rotation_deg < 0.5 + sigma, "{sigma}: {}", e.rotation_deg);
+    }
+}
+
+/// The Cramér–Rao bound of the camera centres, for an estimator that knows what the solve
+/// knows: the visible landmarks with Gaussian noise σ px, each view's focal length to the
+/// EXIF rounding (as a Gaussian of its spread), and the shape model's prior over the
+/// landmarks (the identities' covariance plus σ_r² I). Returns the covariance of every
+/// view's centre error after the evaluation's alignment (stacked x, y, z per view, as
+/// fractions of the camera's distance): the inverse Fisher information, mapped through
+/// the alignment's linearisation. Derivatives are central differences.
+fn centre_bound(scene: &Scene, scheme: &str, visible: &[Vec<usize>], sigma: f64) -> DMatrix<f64> {
+    let t = template();
+    let binding = t.scheme(scheme).unwrap();
+    let ids = template::default_shapes(t).unwrap();
+    let ids = ids.set("identities").unwrap();
+    let residual = ShapeModel::default_for(scheme).unwrap().residual_sigma;
+    let focal_sd = EXIF_ROUNDING / 3f64.sqrt();
+    let nv = scene.cameras.len();
+    let mut count = vec![0usize; scene.landmarks.len()];
+    for &i in visible.iter().flatten() {
+        count[i] += 1;
+    }
+    let set: Vec<usize> = (0..count.len()).filter(|&i| count[i] > 0).collect();
+    let slot = |i: usize| set.binary_search(&i).unwrap();
+    // The model's covariance over the seen landmarks' coordinates.
+    let rest: Vec<Point3<f64>> = t.mesh.positions.clone();
+    let at_rest: Vec<Point3<f64>> = set
+        .iter()
+        .map(|&i| t.surface_point_on(binding.bindings[i].point, &rest))
+        .collect();
+    let mut basis = DMatrix::<f64>::zeros(3 * set.len(), ids.len());
+    for k in 0..ids.len() {
+        let moved: Vec<Point3<f64>> = rest
+            .iter()
+            .zip(ids.decode(k))
+            .map(|(p, d)| p + d.cast::<f64>())
+            .collect();
+        for (j, &i) in set.iter().enumerate() {
+            let d = t.surface_point_on(binding.bindings[i].point, &moved) - at_rest[j];
+            basis.fixed_view_mut::<3, 1>(3 * j, k).copy_from(&d);
+        }
+    }
+    let m = 3 * set.len();
+    let shape_cov = &basis * basis.transpose() + DMatrix::identity(m, m) * residual.powi(2);
+    // Parameters: per view a rotation step, a translation step and ln f; then the points.
+    let p = 7 * nv + m;
+    let unpack = |th: &DVector<f64>| {
+        let cams: Vec<Camera> = (0..nv)
+            .map(|k| {
+                let mut c = scene.cameras[k].1;
+                let w = Vector3::new(th[7 * k], th[7 * k + 1], th[7 * k + 2]);
+                c.rotation = Rotation3::new(w) * c.rotation;
+                c.translation += Vector3::new(th[7 * k + 3], th[7 * k + 4], th[7 * k + 5]);
+                c.focal_px *= th[7 * k + 6].exp();
+                c
+            })
+            .collect::<Vec<_>>();
+        let points = set
+            .iter()
+            .enumerate()
+            .map(|(j, &i)| scene.landmarks[i] + th.fixed_rows::<3>(7 * nv + 3 * j))
+            .collect::<Vec<_>>();
+        (cams, points)
+    };
+    let jacobian = |f: &dyn Fn(&DVector<f64>) -> DVector<f64>| {
+        let h = 1e-7;
+        let zero = DVector::zeros(p);
+        let columns: Vec<DVector<f64>> = (0..p)
+            .map(|c| {
+                let (mut a, mut b) = (zero.clone(), zero.clone());
+                a[c] = h;
+                b[c] = -h;
+                (f(&a) - f(&b)) / (2.0 * h)
+            })
+            .collect();
+        DMatrix::from_columns(&columns)
+    };
+    // Whitened measurements: the pixels over σ and each ln f over its spread.
+    let measurements = |th: &DVector<f64>| {
+        let (cams, points) = unpack(th);
+        let mut r = Vec::new();
+        for (k, seen) in visible.iter().enumerate() {
+            for &i in seen {
+                let q = cams[k].project(&points[slot(i)]).unwrap();
+                r.extend([q.x / sigma, q.y / sigma]);
+            }
+            r.push(th[7 * k + 6] / focal_sd);
+        }
+        DVector::from_vec(r)
+    };
+    let j = jacobian(&measurements);
+    let mut information = j.transpose() * &j;
+    let prior = shape_cov.try_inverse().unwrap();
+    let mut block = information.view_mut((7 * nv, 7 * nv), (m, m));
+    block += prior;
+    let covariance = information.try_inverse().unwrap();
+    // The evaluation's alignment, on the landmarks two views or more see.
+    let fixed: Vec<usize> = set.iter().copied().filter(|&i| count[i] > 1).collect();
+    let aligned_centres = |th: &DVector<f64>| {
+        let (cams, points) = unpack(th);
+        let align = Similarity::fit(
+            &fixed.iter().map(|&i| points[slot(i)]).collect::<Vec<_>>(),
+            &fixed
+                .iter()
+                .map(|&i| scene.landmarks[i])
+                .collect::<Vec<_>>(),
+        )
+        .unwrap();
+        let mut out = DVector::zeros(3 * nv);
+        for (k, (_, truth)) in scene.cameras.iter().enumerate() {
+            let d = align.apply(&cams[k].centre()) - truth.centre();
+            out.fixed_rows_mut::<3>(3 * k)
+                .copy_from(&(d / truth.centre().coords.norm()));
+        }
+        out
+    };
+    let g = jacobian(&aligned_centres);
+    &g * covariance * g.transpose()
+}
+
+/// The solve is statistically efficient: over repeated noise draws its camera centres
+/// err as much as the Cramér–Rao bound allows any estimator with the same information,
+/// and no less (which would mean the bound is wrong). The bound also says how often any
+/// estimator must miss a per-draw target: printed for the closing note.
+#[test]
+fn the_solve_attains_the_cramer_rao_bound() {
+    const DRAWS: u64 = 60;
+    let scheme = "facefit48";
+    let s = scene(scheme, 0, 1.0, 1);
+    let seen = visible(&s);
+    let bound = centre_bound(&s, scheme, &seen, 1.0);
+    let nv = s.cameras.len();
+    let bound_ms: Vec<f64> = (0..nv)
+        .map(|k| bound.view((3 * k, 3 * k), (3, 3)).trace())
+        .collect();
+    let mut squared = vec![0.0; nv];
+    let (mut solve_worst, mut solve_over) = (0.0, 0);
+    for d in 0..DRAWS {
+        let obs = observe_visible(&s, scheme, &seen, 1.0, 1000 + d, Focal::Exif);
+        let rec = solve_model(scheme, &obs);
+        let fixed: Vec<usize> = (0..rec.points.len())
+            .filter(|&i| rec.observed[i] > 1)
+            .collect();
+        let align = Similarity::fit(
+            &fixed.iter().map(|&i| rec.points[i]).collect::<Vec<_>>(),
+            &fixed.iter().map(|&i| s.landmarks[i]).collect::<Vec<_>>(),
+        )
+        .unwrap();
+        assert_eq!(rec.views.len(), nv);
+        let mut worst = 0.0f64;
+        for (k, v) in rec.views.iter().enumerate() {
+            let truth = s.cameras[k].1.centre();
+            let e = (align.apply(&v.camera.centre()) - truth).norm() / truth.coords.norm();
+            squared[k] += e * e / DRAWS as f64;
+            worst = worst.max(e);
+        }
+        solve_worst += worst / DRAWS as f64;
+        solve_over += u32::from(worst > 0.01);
+    }
+    // How often the worst view is off by more than 1% of its distance, for an estimator
+    // at the bound (sampled from it).
+    let factor = bound.clone().cholesky().unwrap().l();
+    let mut rng = Rng(77);
+    let trials = 20_000;
+    let mut over = 0u32;
+    let mut worst_sum = 0.0;
+    for _ in 0..trials {
+        let e = &factor * DVector::from_fn(3 * nv, |_, _| rng.gauss());
+        let worst = (0..nv)
+            .map(|k| e.fixed_rows::<3>(3 * k).norm())
+            .fold(0.0, f64::max);
+        worst_sum += worst;
+        over += u32::from(worst > 0.01);
+    }
+    let pct = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{:.2}%", x.sqrt() * 100.0))
+            .collect::<Vec<_>>()
+    };
+    eprintln!(
+        "centre error RMS per view ({}): solve {:?} over {DRAWS} draws, bound {:?}; the \
+         solve's worst view errs {:.2}% on average and more than 1% in {solve_over} draws; at \
+         the bound the worst view errs {:.2}% on average and more than 1% in {:.1}% of draws",
+        View::ALL.map(View::name).join(", "),
+        pct(&squared),
+        pct(&bound_ms),
+        solve_worst * 100.0,
+        worst_sum / f64::from(trials) * 100.0,
+        f64::from(over) / f64::from(trials) * 100.0
+    );
+    let ratio = (squared.iter().sum::<f64>() / bound_ms.iter().sum::<f64>()).sqrt();
+    assert!((0.85..1.2).contains(&ratio), "solve / bound = {ratio:.3}");
+    for k in 0..nv {
+        let r = (squared[k] / bound_ms[k]).sqrt();
+        assert!(
+            (0.7..1.4).contains(&r),
+            "{}: solve / bound = {r:.3}",
+            View::ALL[k].name()
+        );
     }
 }
 
