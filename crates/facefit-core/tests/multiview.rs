@@ -284,7 +284,8 @@ fn one_pixel_noise_recovers_cameras_and_landmarks() {
             // The issue's target is 1% of the distance; 5 of these 6 cases meet it, the
             // worst (ibug68, identity 5) is at 1.20%. No estimator can meet it on every
             // draw: with the information these photos hold, the Cramér–Rao bound puts the
-            // worst view beyond 1% in about 6% of draws, and the solve is at the bound
+            // worst view beyond 1% in about 6% (facefit48) to 22% (ibug68, whose jaw
+            // slides outside the front view) of draws, and the solve is at the bound
             // (`the_solve_attains_the_cramer_rao_bound`). The error is mostly lateral, the
             // orbit of a view about the head that a face's shallow depth pins poorly.
             assert!(e.centre_rel < 0.015, "{}", e.centre_rel);
@@ -330,8 +331,9 @@ fn accuracy_against_noise_level() {
 
 /// The Cramér–Rao bound of the camera centres, for an estimator that knows what the solve
 /// knows: the visible landmarks with Gaussian noise σ px, each view's focal length to the
-/// EXIF rounding (as a Gaussian of its spread), and the shape model's prior over the
-/// landmarks (the identities' covariance plus σ_r² I). Returns the covariance of every
+/// EXIF rounding (as a Gaussian of its spread), the shape model's prior over the
+/// landmarks (the identities' covariance plus σ_r² I), and silhouette landmarks outside
+/// the front view as distances across the jaw line only. Returns the covariance of every
 /// view's centre error after the evaluation's alignment (stacked x, y, z per view, as
 /// fractions of the camera's distance): the inverse Fisher information, mapped through
 /// the alignment's linearisation. Derivatives are central differences.
@@ -402,14 +404,42 @@ fn centre_bound(scene: &Scene, scheme: &str, visible: &[Vec<usize>], sigma: f64)
             .collect();
         DMatrix::from_columns(&columns)
     };
+    // A silhouette landmark outside the front view pins only its distance across the
+    // jaw line (the solve's model of it): its pixel along the line's image normal, the
+    // line through its neighbours on the jaw, as the true cameras see it.
+    let landmarks = &binding.scheme.landmarks;
+    let max_yaw = SolveConfig::default().silhouette_max_yaw_deg;
+    let across: Vec<Vec<Option<nalgebra::Vector2<f64>>>> = scene
+        .cameras
+        .iter()
+        .zip(visible)
+        .map(|((view, cam), seen)| {
+            seen.iter()
+                .map(|&i| {
+                    if !landmarks[i].silhouette || view.nominal_yaw_deg().abs() <= max_yaw {
+                        return None;
+                    }
+                    let on_jaw = |j: usize| landmarks.get(j).is_some_and(|l| l.silhouette);
+                    let prev = if i > 0 && on_jaw(i - 1) { i - 1 } else { i };
+                    let next = if on_jaw(i + 1) { i + 1 } else { i };
+                    let pixel = |j: usize| cam.project(&scene.landmarks[j]).unwrap();
+                    let along = (pixel(next) - pixel(prev)).normalize();
+                    Some(nalgebra::Vector2::new(-along.y, along.x))
+                })
+                .collect()
+        })
+        .collect();
     // Whitened measurements: the pixels over σ and each ln f over its spread.
     let measurements = |th: &DVector<f64>| {
         let (cams, points) = unpack(th);
         let mut r = Vec::new();
         for (k, seen) in visible.iter().enumerate() {
-            for &i in seen {
+            for (&i, normal) in seen.iter().zip(&across[k]) {
                 let q = cams[k].project(&points[slot(i)]).unwrap();
-                r.extend([q.x / sigma, q.y / sigma]);
+                match normal {
+                    Some(n) => r.push(n.dot(&q.coords) / sigma),
+                    None => r.extend([q.x / sigma, q.y / sigma]),
+                }
             }
             r.push(th[7 * k + 6] / focal_sd);
         }
@@ -447,83 +477,90 @@ fn centre_bound(scene: &Scene, scheme: &str, visible: &[Vec<usize>], sigma: f64)
 
 /// The solve is statistically efficient: over repeated noise draws its camera centres
 /// err as much as the Cramér–Rao bound allows any estimator with the same information,
-/// and no less (which would mean the bound is wrong). The bound also says how often any
-/// estimator must miss a per-draw target: printed for the closing note.
+/// and no less (which would mean the bound is wrong). Both schemes, on the scene of the
+/// one-pixel test whose centre error is the largest (ibug68, identity 5) and on another.
+/// The bound also says how often any estimator must miss a per-draw target: printed for
+/// the closing note.
 #[test]
 fn the_solve_attains_the_cramer_rao_bound() {
     const DRAWS: u64 = 60;
-    let scheme = "facefit48";
-    let s = scene(scheme, 0, 1.0, 1);
-    let seen = visible(&s);
-    let bound = centre_bound(&s, scheme, &seen, 1.0);
-    let nv = s.cameras.len();
-    let bound_ms: Vec<f64> = (0..nv)
-        .map(|k| bound.view((3 * k, 3 * k), (3, 3)).trace())
-        .collect();
-    let mut squared = vec![0.0; nv];
-    let (mut solve_worst, mut solve_over) = (0.0, 0);
-    for d in 0..DRAWS {
-        let obs = observe_visible(&s, scheme, &seen, 1.0, 1000 + d, Focal::Exif);
-        let rec = solve_model(scheme, &obs);
-        let fixed: Vec<usize> = (0..rec.points.len())
-            .filter(|&i| rec.observed[i] > 1)
+    for (scheme, identity, seed) in [("facefit48", 0, 1), ("ibug68", 5, 3)] {
+        let s = scene(scheme, identity, 1.0, seed);
+        let seen = visible(&s);
+        let bound = centre_bound(&s, scheme, &seen, 1.0);
+        let nv = s.cameras.len();
+        let bound_ms: Vec<f64> = (0..nv)
+            .map(|k| bound.view((3 * k, 3 * k), (3, 3)).trace())
             .collect();
-        let align = Similarity::fit(
-            &fixed.iter().map(|&i| rec.points[i]).collect::<Vec<_>>(),
-            &fixed.iter().map(|&i| s.landmarks[i]).collect::<Vec<_>>(),
-        )
-        .unwrap();
-        assert_eq!(rec.views.len(), nv);
-        let mut worst = 0.0f64;
-        for (k, v) in rec.views.iter().enumerate() {
-            let truth = s.cameras[k].1.centre();
-            let e = (align.apply(&v.camera.centre()) - truth).norm() / truth.coords.norm();
-            squared[k] += e * e / DRAWS as f64;
-            worst = worst.max(e);
+        let mut squared = vec![0.0; nv];
+        let (mut solve_worst, mut solve_over) = (0.0, 0);
+        for d in 0..DRAWS {
+            let obs = observe_visible(&s, scheme, &seen, 1.0, 1000 + d, Focal::Exif);
+            let rec = solve_model(scheme, &obs);
+            let fixed: Vec<usize> = (0..rec.points.len())
+                .filter(|&i| rec.observed[i] > 1)
+                .collect();
+            let align = Similarity::fit(
+                &fixed.iter().map(|&i| rec.points[i]).collect::<Vec<_>>(),
+                &fixed.iter().map(|&i| s.landmarks[i]).collect::<Vec<_>>(),
+            )
+            .unwrap();
+            assert_eq!(rec.views.len(), nv);
+            let mut worst = 0.0f64;
+            for (k, v) in rec.views.iter().enumerate() {
+                let truth = s.cameras[k].1.centre();
+                let e = (align.apply(&v.camera.centre()) - truth).norm() / truth.coords.norm();
+                squared[k] += e * e / DRAWS as f64;
+                worst = worst.max(e);
+            }
+            solve_worst += worst / DRAWS as f64;
+            solve_over += u32::from(worst > 0.01);
         }
-        solve_worst += worst / DRAWS as f64;
-        solve_over += u32::from(worst > 0.01);
-    }
-    // How often the worst view is off by more than 1% of its distance, for an estimator
-    // at the bound (sampled from it).
-    let factor = bound.clone().cholesky().unwrap().l();
-    let mut rng = Rng(77);
-    let trials = 20_000;
-    let mut over = 0u32;
-    let mut worst_sum = 0.0;
-    for _ in 0..trials {
-        let e = &factor * DVector::from_fn(3 * nv, |_, _| rng.gauss());
-        let worst = (0..nv)
-            .map(|k| e.fixed_rows::<3>(3 * k).norm())
-            .fold(0.0, f64::max);
-        worst_sum += worst;
-        over += u32::from(worst > 0.01);
-    }
-    let pct = |v: &[f64]| {
-        v.iter()
-            .map(|x| format!("{:.2}%", x.sqrt() * 100.0))
-            .collect::<Vec<_>>()
-    };
-    eprintln!(
-        "centre error RMS per view ({}): solve {:?} over {DRAWS} draws, bound {:?}; the \
-         solve's worst view errs {:.2}% on average and more than 1% in {solve_over} draws; at \
-         the bound the worst view errs {:.2}% on average and more than 1% in {:.1}% of draws",
-        View::ALL.map(View::name).join(", "),
-        pct(&squared),
-        pct(&bound_ms),
-        solve_worst * 100.0,
-        worst_sum / f64::from(trials) * 100.0,
-        f64::from(over) / f64::from(trials) * 100.0
-    );
-    let ratio = (squared.iter().sum::<f64>() / bound_ms.iter().sum::<f64>()).sqrt();
-    assert!((0.85..1.2).contains(&ratio), "solve / bound = {ratio:.3}");
-    for k in 0..nv {
-        let r = (squared[k] / bound_ms[k]).sqrt();
-        assert!(
-            (0.7..1.4).contains(&r),
-            "{}: solve / bound = {r:.3}",
-            View::ALL[k].name()
+        // How often the worst view is off by more than 1% of its distance, for an
+        // estimator at the bound (sampled from it).
+        let factor = bound.clone().cholesky().unwrap().l();
+        let mut rng = Rng(77);
+        let trials = 20_000;
+        let mut over = 0u32;
+        let mut worst_sum = 0.0;
+        for _ in 0..trials {
+            let e = &factor * DVector::from_fn(3 * nv, |_, _| rng.gauss());
+            let worst = (0..nv)
+                .map(|k| e.fixed_rows::<3>(3 * k).norm())
+                .fold(0.0, f64::max);
+            worst_sum += worst;
+            over += u32::from(worst > 0.01);
+        }
+        let pct = |v: &[f64]| {
+            v.iter()
+                .map(|x| format!("{:.2}%", x.sqrt() * 100.0))
+                .collect::<Vec<_>>()
+        };
+        eprintln!(
+            "{scheme} identity {identity}: centre error RMS per view ({}): solve {:?} over \
+             {DRAWS} draws, bound {:?}; the solve's worst view errs {:.2}% on average and \
+             more than 1% in {solve_over} draws; at the bound the worst view errs {:.2}% on \
+             average and more than 1% in {:.1}% of draws",
+            View::ALL.map(View::name).join(", "),
+            pct(&squared),
+            pct(&bound_ms),
+            solve_worst * 100.0,
+            worst_sum / f64::from(trials) * 100.0,
+            f64::from(over) / f64::from(trials) * 100.0
         );
+        let ratio = (squared.iter().sum::<f64>() / bound_ms.iter().sum::<f64>()).sqrt();
+        assert!(
+            (0.85..1.2).contains(&ratio),
+            "{scheme}: solve / bound = {ratio:.3}"
+        );
+        for k in 0..nv {
+            let r = (squared[k] / bound_ms[k]).sqrt();
+            assert!(
+                (0.7..1.4).contains(&r),
+                "{scheme} {}: solve / bound = {r:.3}",
+                View::ALL[k].name()
+            );
+        }
     }
 }
 
