@@ -22,6 +22,13 @@
 //! template's landmarks to the reconstructed ones (Umeyama), and the deformation uses
 //! the residual shape differences.
 //!
+//! Accuracy. On generated subjects the solve is at the Cramér–Rao bound of its
+//! information (the landmarks' noise, the focal-length prior, the shape prior, the jaw as
+//! distances across its line outside the front view): over repeated noise draws its
+//! camera centres err as much as the bound says any estimator must, view by view (the
+//! test `the_solve_attains_the_cramer_rao_bound`). The error that is left is mostly
+//! lateral: each view's orbit about the head, which a face's shallow depth pins poorly.
+//!
 //! Warnings are data: a dropped, doubtful or rejected input is named in
 //! [`Reconstruction::warnings`]; only input that leaves nothing to solve is an error.
 
