@@ -1000,7 +1000,7 @@ pub fn sanitise(bytes: &[u8], limits: &PhotoLimits) -> Result<Sanitised, PhotoEr
 /// APP1–APP13 and APP15 (EXIF, XMP, ICC, MPF, IPTC/Photoshop, vendor data) and comments
 /// go, as does anything after the end-of-image marker; APP0 (JFIF: density only) and
 /// APP14 (Adobe: the colour transform the decoder needs) stay. `None` if the marker
-/// structure is not the one [`jpeg_is_complete`] accepts.
+/// structure is not the one `jpeg_is_complete` accepts.
 pub fn strip_jpeg_segments(b: &[u8]) -> Option<Vec<u8>> {
     let mut out = Vec::with_capacity(b.len());
     let complete = walk_jpeg(b, |marker, bytes| {

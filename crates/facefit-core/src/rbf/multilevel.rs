@@ -254,7 +254,7 @@ impl Multilevel {
         out
     }
 
-    /// out[j] += s(points[j]), without allocating.
+    /// `out[j] += s(points[j])`, without allocating.
     pub fn add_to(&self, points: &[Point3<f64>], out: &mut [Vector3<f64>]) {
         self.evaluator.add_to(points, out);
     }

@@ -27,7 +27,7 @@ pub struct Interpolant {
     evaluator: Evaluator,
 }
 
-/// Fits the interpolant with f(centres[i]) = values[i].
+/// Fits the interpolant with `f(centres[i]) = values[i]`.
 ///
 /// Errors: `LengthMismatch`, `TooFewPoints` (no centres), `NonFinite`,
 /// `DuplicateCentres` (closer than 1e-9 × bounding-box diagonal), `InvalidConfig` (a

@@ -1,7 +1,7 @@
 //! Head templates: a generic head mesh with its landmark bindings, functional regions and
 //! (optionally) blendshapes — the "generic model" the paper deforms into a specific head.
 //!
-//! The default template is built from ICT FaceKit (MIT) by [`ict::build`] and embedded in
+//! The default template is built from ICT FaceKit (MIT) by [`ict::build_template`] and embedded in
 //! the crate in facefit's packed form ([`pack`]); [`default_template`] decodes it without
 //! touching the file system or the network.
 
