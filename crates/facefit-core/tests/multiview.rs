@@ -333,10 +333,13 @@ fn accuracy_against_noise_level() {
 /// knows: the visible landmarks with Gaussian noise σ px, each view's focal length to the
 /// EXIF rounding (as a Gaussian of its spread), the shape model's prior over the
 /// landmarks (the identities' covariance plus σ_r² I), and silhouette landmarks outside
-/// the front view as distances across the jaw line only. Returns the covariance of every
-/// view's centre error after the evaluation's alignment (stacked x, y, z per view, as
-/// fractions of the camera's distance): the inverse Fisher information, mapped through
-/// the alignment's linearisation. Derivatives are central differences.
+/// the front view as distances across the jaw line only. It is the bound's Bayesian
+/// (van Trees) form, the priors' information added to the data's, so it bounds the
+/// error averaged over the priors and the noise; the test below averages over the noise
+/// for one face. Returns the covariance of every view's centre error after the
+/// evaluation's alignment (stacked x, y, z per view, as fractions of the camera's
+/// distance): the inverse Fisher information, mapped through the alignment's
+/// linearisation. Derivatives are central differences.
 fn centre_bound(scene: &Scene, scheme: &str, visible: &[Vec<usize>], sigma: f64) -> DMatrix<f64> {
     let t = template();
     let binding = t.scheme(scheme).unwrap();
