@@ -196,25 +196,25 @@ struct Errors {
     reprojection_px: f64,
 }
 
+/// The similarity that best maps the reconstruction onto the `truth` landmarks, fitted
+/// on the landmarks two views or more fix (a landmark seen once has its depth from the
+/// prior).
+fn alignment(truth: &[Point3<f64>], rec: &Reconstruction) -> Similarity {
+    let fixed: Vec<usize> = (0..rec.points.len())
+        .filter(|&i| rec.observed[i] > 1)
+        .collect();
+    Similarity::fit(
+        &fixed.iter().map(|&i| rec.points[i]).collect::<Vec<_>>(),
+        &fixed.iter().map(|&i| truth[i]).collect::<Vec<_>>(),
+    )
+    .unwrap()
+}
+
 fn errors(scene: &Scene, rec: &Reconstruction) -> Errors {
     let seen: Vec<usize> = (0..rec.points.len())
         .filter(|&i| rec.observed[i] > 0)
         .collect();
-    // Align on the landmarks two views or more fix (a landmark seen once has its depth
-    // from the template prior).
-    let fixed: Vec<usize> = seen
-        .iter()
-        .copied()
-        .filter(|&i| rec.observed[i] > 1)
-        .collect();
-    let align = Similarity::fit(
-        &fixed.iter().map(|&i| rec.points[i]).collect::<Vec<_>>(),
-        &fixed
-            .iter()
-            .map(|&i| scene.landmarks[i])
-            .collect::<Vec<_>>(),
-    )
-    .unwrap();
+    let align = alignment(&scene.landmarks, rec);
     let landmarks_mm = (seen
         .iter()
         .map(|&i| (align.apply(&rec.points[i]) - scene.landmarks[i]).norm_squared())
@@ -500,14 +500,7 @@ fn the_solve_attains_the_cramer_rao_bound() {
         for d in 0..DRAWS {
             let obs = observe_visible(&s, scheme, &seen, 1.0, 1000 + d, Focal::Exif);
             let rec = solve_model(scheme, &obs);
-            let fixed: Vec<usize> = (0..rec.points.len())
-                .filter(|&i| rec.observed[i] > 1)
-                .collect();
-            let align = Similarity::fit(
-                &fixed.iter().map(|&i| rec.points[i]).collect::<Vec<_>>(),
-                &fixed.iter().map(|&i| s.landmarks[i]).collect::<Vec<_>>(),
-            )
-            .unwrap();
+            let align = alignment(&s.landmarks, &rec);
             assert_eq!(rec.views.len(), nv);
             let mut worst = 0.0f64;
             for (k, v) in rec.views.iter().enumerate() {
@@ -921,14 +914,7 @@ fn the_symmetry_prior_symmetrises_the_landmarks() {
     // Measured in the truth's frame (the template's, symmetric about x = 0) after the
     // best similarity, so the reconstruction's own frame does not count.
     let asymmetry = |rec: &Reconstruction| {
-        let seen: Vec<usize> = (0..rec.points.len())
-            .filter(|&i| rec.observed[i] > 1)
-            .collect();
-        let align = Similarity::fit(
-            &seen.iter().map(|&i| rec.points[i]).collect::<Vec<_>>(),
-            &seen.iter().map(|&i| s.landmarks[i]).collect::<Vec<_>>(),
-        )
-        .unwrap();
+        let align = alignment(&s.landmarks, rec);
         let pairs: Vec<f64> = landmarks
             .iter()
             .enumerate()
@@ -965,14 +951,16 @@ fn the_symmetry_prior_symmetrises_the_landmarks() {
 
 /// The spread of the σ = 1 px errors over noise draws (the fixed-seed cases above are
 /// single draws): per scheme, 16 draws on one subject, the worst camera of each; the
-/// issue's 1% is met on average, not by every draw (`--nocapture` prints the figures).
+/// issue's 1% is met on average, not by every draw, as no estimator can
+/// (`the_solve_attains_the_cramer_rao_bound`; `--nocapture` prints the figures).
 #[test]
 fn noise_draws_spread() {
     for (scheme, identity, seed) in [("facefit48", 5usize, 3u64), ("ibug68", 5, 3)] {
         let s = scene(scheme, identity, 1.0, seed);
+        let seen = visible(&s);
         let (mut centre, mut rotation) = (Vec::new(), Vec::new());
         for draw in 0..16u64 {
-            let obs = observe(&s, scheme, 1.0, 1000 + 17 * draw);
+            let obs = observe_visible(&s, scheme, &seen, 1.0, 1000 + 17 * draw, Focal::Exif);
             let e = errors(&s, &solve_model(scheme, &obs));
             centre.push(e.centre_rel * 100.0);
             rotation.push(e.rotation_deg);
