@@ -355,10 +355,10 @@ fn centre_bound(scene: &Scene, scheme: &str, visible: &[Vec<usize>], sigma: f64)
     let set: Vec<usize> = (0..count.len()).filter(|&i| count[i] > 0).collect();
     let slot = |i: usize| set.binary_search(&i).unwrap();
     // The model's covariance over the seen landmarks' coordinates.
-    let rest: Vec<Point3<f64>> = t.mesh.positions.clone();
+    let rest = &t.mesh.positions;
     let at_rest: Vec<Point3<f64>> = set
         .iter()
-        .map(|&i| t.surface_point_on(binding.bindings[i].point, &rest))
+        .map(|&i| t.surface_point_on(binding.bindings[i].point, rest))
         .collect();
     let mut basis = DMatrix::<f64>::zeros(3 * set.len(), ids.len());
     for k in 0..ids.len() {
