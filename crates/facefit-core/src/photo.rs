@@ -195,51 +195,37 @@ impl SrgbImage {
     }
 
     /// Linear light at pixel coordinates `x` (bilinear; pixel centres at +0.5, clamped
-    /// to the edge). The codes are decoded before they are interpolated: the result is
-    /// that of interpolating the [`LinearRgb`] of [`SrgbImage::to_linear`].
+    /// to the edge; a NaN coordinate reads as the first row or column). The codes are
+    /// decoded before they are interpolated: the result is that of interpolating the
+    /// [`LinearRgb`] of [`SrgbImage::to_linear`]. For many lookups,
+    /// [`SrgbImage::sampler`] once and [`Sampler::bilinear`] for each.
     ///
     /// # Panics
     /// If the image has no pixels.
     pub fn bilinear(&self, x: [f32; 2]) -> [f32; 3] {
+        self.sampler().bilinear(x)
+    }
+
+    /// The image ready for bilinear lookups ([`Sampler::bilinear`]).
+    ///
+    /// # Panics
+    /// If the image has no pixels.
+    pub fn sampler(&self) -> Sampler<'_> {
         assert!(
             self.width > 0 && self.height > 0,
             "an empty image has no pixels to sample"
         );
-        match &self.codes {
-            Codes::Eight(codes) => self.bilinear_in(codes, srgb8_table(), x),
-            Codes::Sixteen(codes) => self.bilinear_in(codes, srgb16_table(), x),
-        }
-    }
-
-    /// [`SrgbImage::bilinear`] on `codes`, decoded through `table` (one entry per code,
-    /// so a code never indexes past it).
-    fn bilinear_in<C: Copy + Into<usize>, const N: usize>(
-        &self,
-        codes: &[C],
-        table: &[f32; N],
-        x: [f32; 2],
-    ) -> [f32; 3] {
-        let (w, h) = (self.width, self.height);
-        let fx = (x[0] - 0.5).clamp(0.0, (w - 1) as f32);
-        let fy = (x[1] - 0.5).clamp(0.0, (h - 1) as f32);
-        // In [0, w − 1] and [0, h − 1], so the casts floor (to u32, cheaper than usize).
-        let (x0, y0) = (fx as u32, fy as u32);
-        let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
-        // The four pixels as offsets from the first: the next column and row, or the
-        // same at the last.
-        let right = 3 * usize::from(x0 + 1 < w);
-        let down = 3 * w as usize * usize::from(y0 + 1 < h);
-        let quad = &codes[3 * (y0 as usize * w as usize + x0 as usize)..][..down + right + 3];
-        let px = |i: usize| {
-            let p = &quad[i..i + 3];
-            [table[p[0].into()], table[p[1].into()], table[p[2].into()]]
+        let codes = match &self.codes {
+            Codes::Eight(codes) => SamplerCodes::Eight(codes, srgb8_table()),
+            Codes::Sixteen(codes) => SamplerCodes::Sixteen(codes, srgb16_table()),
         };
-        let (a, b, c, d) = (px(0), px(right), px(down), px(down + right));
-        std::array::from_fn(|k| {
-            let top = a[k] + (b[k] - a[k]) * tx;
-            let bottom = c[k] + (d[k] - c[k]) * tx;
-            top + (bottom - top) * ty
-        })
+        Sampler {
+            codes,
+            width: self.width as usize,
+            height: self.height as usize,
+            x_max: (self.width - 1) as f32,
+            y_max: (self.height - 1) as f32,
+        }
     }
 
     /// Mixes linear `colour` into pixel `(x, y)` with weight `alpha`, in linear light:
@@ -457,6 +443,71 @@ fn srgb_to_linear_f64(c: f64) -> f64 {
 fn srgb16_code(c: f32) -> u16 {
     let c = if c.is_nan() { 0.0 } else { c.clamp(0.0, 1.0) };
     (linear_to_srgb(c) * 65535.0).round() as u16
+}
+
+/// A non-empty [`SrgbImage`] with what every bilinear lookup needs resolved once: its
+/// decoding table and the clamp limits ([`SrgbImage::sampler`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Sampler<'a> {
+    codes: SamplerCodes<'a>,
+    width: usize,
+    height: usize,
+    /// The largest pixel coordinates, `width − 1` and `height − 1`.
+    x_max: f32,
+    y_max: f32,
+}
+
+#[derive(Debug, Clone, Copy)]
+enum SamplerCodes<'a> {
+    Eight(&'a [u8], &'static [f32; 256]),
+    Sixteen(&'a [u16], &'static [f32; 65536]),
+}
+
+impl Sampler<'_> {
+    /// Linear light at pixel coordinates `x`, as [`SrgbImage::bilinear`].
+    #[inline]
+    pub fn bilinear(&self, x: [f32; 2]) -> [f32; 3] {
+        match self.codes {
+            SamplerCodes::Eight(codes, table) => self.bilinear_in(codes, table, x),
+            SamplerCodes::Sixteen(codes, table) => self.bilinear_in(codes, table, x),
+        }
+    }
+
+    /// [`Sampler::bilinear`] on `codes`, decoded through `table` (one entry per code, so
+    /// a code never indexes past it).
+    #[inline]
+    fn bilinear_in<C: Copy + Into<usize>, const N: usize>(
+        &self,
+        codes: &[C],
+        table: &[f32; N],
+        x: [f32; 2],
+    ) -> [f32; 3] {
+        // `max` before `min`: both return the other operand for NaN, so the coordinates
+        // end up in [0, w − 1] and [0, h − 1] whatever `x` is.
+        let fx = (x[0] - 0.5).max(0.0).min(self.x_max);
+        let fy = (x[1] - 0.5).max(0.0).min(self.y_max);
+        // SAFETY: finite and in [0, w − 1] or [0, h − 1] as rounded to f32 (just above),
+        // at most 2³², so the truncation (= floor) fits a u64. Unchecked, the cast is one
+        // instruction instead of a saturating sequence.
+        let (x0, y0) = unsafe { (fx.to_int_unchecked::<u64>(), fy.to_int_unchecked::<u64>()) };
+        let (tx, ty) = (fx - x0 as f32, fy - y0 as f32);
+        let (x0, y0) = (x0 as usize, y0 as usize);
+        // The four pixels as offsets from the first: the next column and row, or the
+        // same at the last.
+        let right = 3 * usize::from(x0 + 1 < self.width);
+        let down = 3 * self.width * usize::from(y0 + 1 < self.height);
+        let quad = &codes[3 * (y0 * self.width + x0)..][..down + right + 3];
+        let px = |i: usize| {
+            let p = &quad[i..i + 3];
+            [table[p[0].into()], table[p[1].into()], table[p[2].into()]]
+        };
+        let (a, b, c, d) = (px(0), px(right), px(down), px(down + right));
+        std::array::from_fn(|k| {
+            let top = a[k] + (b[k] - a[k]) * tx;
+            let bottom = c[k] + (d[k] - c[k]) * tx;
+            top + (bottom - top) * ty
+        })
+    }
 }
 
 /// Linear light of every 8-bit sRGB code.

@@ -498,6 +498,9 @@ fn srgb_image_bilinear_interpolates_linear_light_between_pixel_centres() {
     assert_eq!(column.bilinear([0.7, 1.0]), [0.5; 3]);
     let one = SrgbImage::from_srgb8(1, 1, vec![200, 10, 90]);
     assert_eq!(one.bilinear([5.0, -5.0]), one.get(0, 0));
+    // A NaN coordinate reads as the first column or row, never past the image.
+    assert_eq!(image.bilinear([f32::NAN, 1.5]), px(0, 1));
+    assert_eq!(image.bilinear([f32::NAN, f32::NAN]), px(0, 0));
 }
 
 // ---------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ use rayon::prelude::*;
 
 use crate::camera::Camera;
 use crate::mesh::Mesh;
-use crate::photo::{LinearRgb, SrgbImage};
+use crate::photo::{LinearRgb, Sampler, SrgbImage};
 use crate::raster::{self, DepthRaster, Raster, View, VisibilityMap};
 
 use super::atlas::{self, TexelMap, UvAtlas};
@@ -177,6 +177,8 @@ fn pow_beta(c: f32, beta: f32) -> f32 {
 struct ViewGeometry<'a> {
     camera: Camera,
     image: &'a SrgbImage,
+    /// The photo's bilinear lookups, its table and limits resolved once.
+    sampler: Sampler<'a>,
     rotation: [[f32; 3]; 3],
     translation: [f32; 3],
     centre: [f32; 3],
@@ -245,7 +247,7 @@ impl ViewGeometry<'_> {
     /// The photo's colour at pixel coordinates `x` (bilinear, pixel centres at +0.5,
     /// clamped to the edge).
     fn sample(&self, x: [f32; 2]) -> [f32; 3] {
-        self.image.bilinear(x)
+        self.sampler.bilinear(x)
     }
 
     /// The rasteriser's view of this camera (no radial distortion).
@@ -438,6 +440,7 @@ impl<'a> Fusion<'a> {
                 ViewGeometry {
                     camera: v.camera,
                     image: v.image,
+                    sampler: v.image.sampler(),
                     rotation: std::array::from_fn(|i| std::array::from_fn(|j| r[(i, j)] as f32)),
                     translation: f32s(&v.camera.translation),
                     centre: f32s(&v.camera.centre().coords),
