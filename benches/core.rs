@@ -12,7 +12,7 @@ use facefit_core::error::ImportLimits;
 use facefit_core::gltf::{GlbOptions, write_glb};
 use facefit_core::template;
 
-#[path = "common/allocator.rs"]
+#[path = "../src/allocator.rs"]
 mod allocator;
 
 fn read(rel: &str) -> Vec<u8> {
@@ -20,7 +20,7 @@ fn read(rel: &str) -> Vec<u8> {
 }
 
 fn benches(c: &mut Criterion) {
-    allocator::disable_transparent_huge_pages();
+    allocator::configure();
     c.bench_function("template/decode_default", |b| {
         b.iter(|| template::default_template().unwrap())
     });

@@ -19,7 +19,7 @@ use facefit_core::photo::{self, LinearRgb, Photo, PhotoLimits};
 use nalgebra::Point2;
 use serde_json::Value;
 
-#[path = "common/allocator.rs"]
+#[path = "../src/allocator.rs"]
 mod allocator;
 
 /// One view of the request: its photo's bytes and its landmarks.
@@ -104,7 +104,7 @@ fn job(scheme: &str, shots: &[Shot], format: &str, out: &Path) -> fit::Fit {
 }
 
 fn benches(c: &mut Criterion) {
-    allocator::disable_transparent_huge_pages();
+    allocator::configure();
     let (scheme, shots) = sample();
     let out = tempfile::tempdir().unwrap();
     // The first job of a process also loads what later ones reuse (the template's shape
