@@ -589,6 +589,72 @@ fn fit_of_the_sample_subject_writes_a_valid_head_and_an_accurate_report() {
     }
 }
 
+/// Every file under `dir`, as paths relative to it, sorted.
+fn files_under(dir: &Path) -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    let mut pending = vec![dir.to_path_buf()];
+    while let Some(d) = pending.pop() {
+        for entry in std::fs::read_dir(&d).unwrap() {
+            let path = entry.unwrap().path();
+            if path.is_dir() {
+                pending.push(path);
+            } else {
+                files.push(path.strip_prefix(dir).unwrap().to_path_buf());
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+/// The same request twice, in two processes, writes the same files with the same bytes
+/// (the GLB with every morph target, the texture, the previews); the reports differ only
+/// in the timings and the peak memory. Caching and idempotent retries rely on it.
+#[test]
+fn the_same_request_twice_gives_the_same_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let request = sample_request(dir.path(), |_| {});
+    let fit_into = |name: &str| {
+        let out = dir.path().join(name);
+        let run = facefit(&[
+            "fit",
+            request.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ]);
+        assert!(
+            run.status.success(),
+            "{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        out
+    };
+    let (first, second) = (fit_into("first"), fit_into("second"));
+    let files = files_under(&first);
+    assert_eq!(files, files_under(&second));
+    for file in ["head.glb", "report.json", "preview/front-overlay.jpg"] {
+        assert!(files.contains(&PathBuf::from(file)), "{file} missing");
+    }
+    let report = |dir: &Path| {
+        let mut report: Value =
+            serde_json::from_slice(&std::fs::read(dir.join("report.json")).unwrap()).unwrap();
+        let fields = report.as_object_mut().unwrap();
+        for measured in ["timings_s", "peak_memory_bytes"] {
+            assert!(fields.remove(measured).is_some(), "no {measured}");
+        }
+        report
+    };
+    assert!(
+        report(&first) == report(&second),
+        "the reports differ beyond their timings and peak memory"
+    );
+    for file in files.iter().filter(|f| *f != Path::new("report.json")) {
+        let same =
+            std::fs::read(first.join(file)).unwrap() == std::fs::read(second.join(file)).unwrap();
+        assert!(same, "{} differs between the two fits", file.display());
+    }
+}
+
 #[test]
 fn fit_names_the_field_at_fault_and_exits_2() {
     let dir = tempfile::tempdir().unwrap();

@@ -308,3 +308,29 @@ fn closed_mouth_annotations_fit() {
     let (landmark_mm, _) = aligned_rms_mm(&fitted.reconstruction.points, &truth);
     assert!(landmark_mm < 1.5, "{landmark_mm}");
 }
+
+/// The same fit twice in one process, as a service's workers run one job after another
+/// (the second finds the template's shape model and atlas already built), gives the same
+/// GLB byte for byte.
+#[test]
+fn a_fit_repeated_in_one_process_gives_the_same_glb() {
+    let subject = generated(2, "facefit48");
+    let photos = photos_of(&subject);
+    let views = fit_views(&subject, &photos);
+    let glb = || {
+        let fitted = fit::fit("facefit48", &views, &options(), |_, _| true)
+            .unwrap()
+            .expect("not cancelled");
+        let png = facefit_core::photo::encode_png(&fitted.texture.texture);
+        let texture = facefit_core::gltf::TextureImage {
+            mime_type: "image/png",
+            bytes: &png,
+        };
+        fitted.glb(texture, true).unwrap()
+    };
+    let first = glb();
+    assert!(
+        first == glb(),
+        "the second fit's GLB differs from the first's"
+    );
+}
