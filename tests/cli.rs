@@ -16,6 +16,17 @@ fn facefit(args: &[&str]) -> Output {
         .expect("facefit runs")
 }
 
+/// `facefit args`, which must succeed (its stderr is the failure message).
+fn facefit_ok(args: &[&str]) -> Output {
+    let out = facefit(args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 fn json(out: &Output) -> Value {
     assert!(
         out.status.success(),
@@ -46,18 +57,13 @@ fn artifacts() -> PathBuf {
 #[test]
 fn template_export_writes_a_valid_glb_with_regions_and_landmarks() {
     let path = artifacts().join("template-default.glb");
-    let out = facefit(&[
+    facefit_ok(&[
         "template",
         "export",
         "default",
         "-o",
         path.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let bytes = std::fs::read(&path).unwrap();
     let glb = gltf::Gltf::from_slice(&bytes).expect("gltf crate reads it back");
     let doc = &glb.document;
@@ -225,17 +231,12 @@ fn deform_moves_named_landmarks_and_writes_a_valid_glb() {
     )
     .unwrap();
     let path = artifacts().join("deform-pronasale.glb");
-    let out = facefit(&[
+    facefit_ok(&[
         "deform",
         edit.to_str().unwrap(),
         "-o",
         path.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let glb = gltf::Gltf::from_slice(&std::fs::read(&path).unwrap()).unwrap();
     let extras: Value =
         serde_json::from_str(glb.document.as_json().asset.extras.as_ref().unwrap().get()).unwrap();
@@ -321,12 +322,7 @@ fn three_load(file: &Path) -> Option<Value> {
 #[test]
 fn expressions_adds_named_morph_targets_that_validate_and_load_in_three_js() {
     let path = artifacts().join("expressions-default.glb");
-    let out = facefit(&["expressions", "default", "-o", path.to_str().unwrap()]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    facefit_ok(&["expressions", "default", "-o", path.to_str().unwrap()]);
     common::validate_glb(&path);
     let size = std::fs::metadata(&path).unwrap().len();
     eprintln!("expressions-default.glb: {size} bytes");
@@ -377,19 +373,14 @@ fn expressions_adds_named_morph_targets_that_validate_and_load_in_three_js() {
     )
     .unwrap();
     let head = dir.path().join("head.glb");
-    let out = facefit(&[
+    facefit_ok(&[
         "deform",
         edit.to_str().unwrap(),
         "-o",
         head.to_str().unwrap(),
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     let path = artifacts().join("expressions-deformed-arkit.glb");
-    let out = facefit(&[
+    facefit_ok(&[
         "expressions",
         head.to_str().unwrap(),
         "-o",
@@ -398,11 +389,6 @@ fn expressions_adds_named_morph_targets_that_validate_and_load_in_three_js() {
         "arkit",
         "--no-animation",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
     common::validate_glb(&path);
     if let Some(seen) = three_load(&path) {
         let names = seen["meshes"][0]["morphTargets"].as_array().unwrap();
@@ -616,17 +602,12 @@ fn the_same_request_twice_gives_the_same_bytes() {
     let request = sample_request(dir.path(), |_| {});
     let fit_into = |name: &str| {
         let out = dir.path().join(name);
-        let run = facefit(&[
+        facefit_ok(&[
             "fit",
             request.to_str().unwrap(),
             "--out",
             out.to_str().unwrap(),
         ]);
-        assert!(
-            run.status.success(),
-            "{}",
-            String::from_utf8_lossy(&run.stderr)
-        );
         out
     };
     let (first, second) = (fit_into("first"), fit_into("second"));
@@ -709,17 +690,12 @@ fn fit_shows_progress_on_a_terminal_and_is_quiet_otherwise() {
         r["options"]["expressions"] = Value::from(false);
     });
     let out = dir.path().join("piped");
-    let run = facefit(&[
+    let run = facefit_ok(&[
         "fit",
         request.to_str().unwrap(),
         "--out",
         out.to_str().unwrap(),
     ]);
-    assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
-    );
     assert!(run.stdout.is_empty() && run.stderr.is_empty(), "{run:?}");
     assert!(out.join("head.glb").is_file());
 
