@@ -36,7 +36,7 @@ fn json(out: &Output) -> Value {
     serde_json::from_slice(&out.stdout).expect("stdout is JSON")
 }
 
-use common::root;
+use common::{files_under, root};
 
 fn data(rel: &str) -> String {
     root().join("tests/data").join(rel).display().to_string()
@@ -575,24 +575,6 @@ fn fit_of_the_sample_subject_writes_a_valid_head_and_an_accurate_report() {
     }
 }
 
-/// Every file under `dir`, as paths relative to it, sorted.
-fn files_under(dir: &Path) -> Vec<PathBuf> {
-    let mut files = Vec::new();
-    let mut pending = vec![dir.to_path_buf()];
-    while let Some(d) = pending.pop() {
-        for entry in std::fs::read_dir(&d).unwrap() {
-            let path = entry.unwrap().path();
-            if path.is_dir() {
-                pending.push(path);
-            } else {
-                files.push(path.strip_prefix(dir).unwrap().to_path_buf());
-            }
-        }
-    }
-    files.sort();
-    files
-}
-
 /// The same request twice, in two processes, writes the same files with the same bytes
 /// (the GLB with every morph target, the texture, the previews); the reports differ only
 /// in the timings and the peak memory. Caching and idempotent retries rely on it.
@@ -614,7 +596,7 @@ fn the_same_request_twice_gives_the_same_bytes() {
     let files = files_under(&first);
     assert_eq!(files, files_under(&second));
     for file in ["head.glb", "report.json", "preview/front-overlay.jpg"] {
-        assert!(files.contains(&PathBuf::from(file)), "{file} missing");
+        assert!(files.iter().any(|f| f == file), "{file} missing");
     }
     let report = |dir: &Path| {
         let mut report: Value =
@@ -629,10 +611,10 @@ fn the_same_request_twice_gives_the_same_bytes() {
         report(&first) == report(&second),
         "the reports differ beyond their timings and peak memory"
     );
-    for file in files.iter().filter(|f| *f != Path::new("report.json")) {
+    for file in files.iter().filter(|f| *f != "report.json") {
         let same =
             std::fs::read(first.join(file)).unwrap() == std::fs::read(second.join(file)).unwrap();
-        assert!(same, "{} differs between the two fits", file.display());
+        assert!(same, "{file} differs between the two fits");
     }
 }
 

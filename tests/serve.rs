@@ -13,7 +13,7 @@ use reqwest::multipart::{Form, Part};
 use reqwest::{Client, StatusCode};
 use serde_json::{Value, json};
 
-use common::root;
+use common::{files_under, root};
 
 fn sample() -> PathBuf {
     root().join("api/examples/sample-subject")
@@ -271,26 +271,6 @@ fn assert_problem(status: StatusCode, body: &Value, expected: StatusCode, field:
     if let Some(field) = field {
         assert_eq!(body["field"], field, "{body}");
     }
-}
-
-/// Every file under `dir`, relative.
-fn files_under(dir: &Path) -> Vec<String> {
-    fn walk(root: &Path, dir: &Path, out: &mut Vec<String>) {
-        if let Ok(entries) = std::fs::read_dir(dir) {
-            for e in entries.flatten() {
-                let p = e.path();
-                if p.is_dir() {
-                    walk(root, &p, out);
-                } else {
-                    out.push(p.strip_prefix(root).unwrap().display().to_string());
-                }
-            }
-        }
-    }
-    let mut out = Vec::new();
-    walk(dir, dir, &mut out);
-    out.sort();
-    out
 }
 
 #[tokio::test]

@@ -29,3 +29,23 @@ pub fn validate_glb(file: &Path) {
     assert!(out.status.success(), "glTF-Validator: {report}");
     assert!(report.contains("errors=0 warnings=0"), "{report}");
 }
+
+/// Every file under `dir`, as paths relative to it, sorted (none if it does not exist).
+pub fn files_under(dir: &Path) -> Vec<String> {
+    fn walk(root: &Path, dir: &Path, out: &mut Vec<String>) {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for e in entries.flatten() {
+                let p = e.path();
+                if p.is_dir() {
+                    walk(root, &p, out);
+                } else {
+                    out.push(p.strip_prefix(root).unwrap().display().to_string());
+                }
+            }
+        }
+    }
+    let mut out = Vec::new();
+    walk(dir, dir, &mut out);
+    out.sort();
+    out
+}
